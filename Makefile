@@ -1,0 +1,33 @@
+# uniintervene_trl: set-up, tests, demo and benchmarks.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+export MUJOCO_GL ?= egl
+export LP_NUM_THREADS ?= 0
+
+.PHONY: install test demo bench lint clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest tests
+
+demo: $(STAMP)
+	$(PY) recipes/demo.py
+
+bench: $(STAMP)
+	$(PY) bench/env_throughput.py
+
+lint: $(STAMP)
+	$(PY) -m ruff check uniintervene_trl envs recipes tests bench
+
+clean:
+	rm -rf $(VENV) .pytest_cache

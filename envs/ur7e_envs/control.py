@@ -1,0 +1,235 @@
+"""10 Hz Cartesian delta control through MuJoCo-native impedance.
+
+A 7-D action in ``[-1, 1]^7`` moves a mocap *target* that six site actuators pull the TCP
+towards (``F = K e - D v``, capped per axis, see :class:`~ur7e_envs.robot.ImpedanceGains`):
+
+* ``a[0:3]``: delta position, ``pos_scale`` metres per step at ``|a| = 1`` (world frame);
+* ``a[3:6]``: delta rotation as an axis-angle vector, ``rot_scale`` radians per step
+  (world frame, applied on the left of the target orientation);
+* ``a[6]``: gripper command, absolute: ``-1`` fully open (85 mm), ``+1`` fully closed.
+
+The target accumulates deltas but is clamped to the task's workspace box and to within
+``max_pos_error`` / ``max_rot_error`` of the current TCP pose, so the pull, hence the contact
+force, is bounded by ``K * max_pos_error`` and by the actuator force cap; both are part of
+each task's definition. Values outside ``[-1, 1]`` are clipped; NaN or inf raise
+``ValueError`` naming the offending dimensions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from .robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains
+
+__all__ = ["ACTION_DIM", "ACTION_NAMES", "ControlConfig", "CartesianController", "validate_action", "rotation_angle_between", "quat_to_mat"]
+
+ACTION_DIM = 7
+ACTION_NAMES = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Per-task control parameters (part of the task's definition).
+
+    Args:
+        pos_scale: metres of target motion per step at ``|a| = 1``.
+        rot_scale: radians of target rotation per step at ``|a| = 1``.
+        workspace_low: lower corner of the TCP workspace box (world frame) [m].
+        workspace_high: upper corner of the TCP workspace box [m].
+        max_pos_error: the target stays within this distance of the TCP [m].
+        max_rot_error: the target orientation stays within this angle of the TCP's [rad].
+        gains: impedance gains and force caps.
+        timestep: physics step [s].
+        substeps: physics steps per control step (10 Hz: ``substeps * timestep = 0.1``).
+    """
+
+    pos_scale: float = 0.02
+    rot_scale: float = 0.1
+    workspace_low: tuple[float, float, float] = (0.25, -0.35, 0.0)
+    workspace_high: tuple[float, float, float] = (0.75, 0.35, 0.45)
+    max_pos_error: float = 0.02
+    max_rot_error: float = 0.25
+    gains: ImpedanceGains = field(default_factory=ImpedanceGains)
+    timestep: float = 0.002
+    substeps: int = 50
+
+    @property
+    def control_dt(self) -> float:
+        return self.timestep * self.substeps
+
+
+def validate_action(action) -> np.ndarray:
+    """Return a float64 copy of ``action`` clipped to ``[-1, 1]``.
+
+    Raises:
+        ValueError: wrong shape, or NaN/inf entries (the message names the dimensions).
+
+    Examples:
+        >>> validate_action([2, 0, 0, 0, 0, 0, -1])[0]
+        1.0
+    """
+    a = np.array(action, dtype=np.float64).reshape(-1)
+    if a.shape != (ACTION_DIM,):
+        raise ValueError(f"action must have {ACTION_DIM} entries, got shape {np.shape(action)}")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        dims = ", ".join(f"{i} ({ACTION_NAMES[i]})" for i in np.flatnonzero(bad))
+        raise ValueError(f"action has non-finite values in dimension(s) {dims}: {a.tolist()}")
+    return np.clip(a, -1.0, 1.0)
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, q)
+    return m.reshape(3, 3)
+
+
+class CartesianController:
+    """Maps 7-D delta actions onto the mocap target and gripper actuator of a UR7e model.
+
+    Args:
+        model: compiled model from :func:`~ur7e_envs.robot.build_model_xml`.
+        data: its data.
+        config: the task's control parameters.
+
+    Examples:
+        >>> import mujoco
+        >>> from ur7e_envs.robot import build_model_xml
+        >>> m = mujoco.MjModel.from_xml_string(build_model_xml()); d = mujoco.MjData(m)
+        >>> mujoco.mj_forward(m, d)
+        >>> c = CartesianController(m, d, ControlConfig()); c.reset_target()
+        >>> c.apply([1, 0, 0, 0, 0, 0, -1]); bool(c.target_pos[0] > c.tcp_pos[0])
+        True
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, config: ControlConfig):
+        self.model, self.data, self.config = model, data, config
+        self.tcp_id = model.site("tcp").id
+        self.mocap_id = model.body("target").mocapid[0]
+        self.grip_act = model.actuator("gripper").id
+        self.imp_acts = np.array([model.actuator(f"imp_{c}").id for c in "xyzabc"])
+        self.finger_qadr = np.array(
+            [model.joint("finger_left").qposadr[0], model.joint("finger_right").qposadr[0]]
+        )
+        self.low = np.asarray(config.workspace_low, dtype=np.float64)
+        self.high = np.asarray(config.workspace_high, dtype=np.float64)
+        self._tmp_q = np.zeros(4)
+        self._tmp_q2 = np.zeros(4)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def tcp_pos(self) -> np.ndarray:
+        return self.data.site_xpos[self.tcp_id].copy()
+
+    @property
+    def tcp_mat(self) -> np.ndarray:
+        return self.data.site_xmat[self.tcp_id].reshape(3, 3).copy()
+
+    @property
+    def tcp_quat(self) -> np.ndarray:
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, self.data.site_xmat[self.tcp_id])
+        return q
+
+    @property
+    def target_pos(self) -> np.ndarray:
+        return self.data.mocap_pos[self.mocap_id].copy()
+
+    @property
+    def target_quat(self) -> np.ndarray:
+        return self.data.mocap_quat[self.mocap_id].copy()
+
+    @property
+    def gripper_width(self) -> float:
+        """Distance between the pads [m] (0.085 open, 0 closed)."""
+        return float(GRIPPER_STROKE - self.data.qpos[self.finger_qadr].sum())
+
+    def tcp_velocity(self) -> np.ndarray:
+        """World-frame ``[linear(3), angular(3)]`` TCP velocity."""
+        res = np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self.tcp_id, res, 0)
+        return np.concatenate([res[3:], res[:3]])
+
+    # ---------------------------------------------------------------- control
+    def reset_target(self, gripper: float = -1.0) -> None:
+        """Put the target on the TCP (no pull) and set the gripper command."""
+        self.data.mocap_pos[self.mocap_id] = self.tcp_pos
+        self.data.mocap_quat[self.mocap_id] = self.tcp_quat
+        self.data.ctrl[self.imp_acts] = 0.0
+        self.data.ctrl[self.grip_act] = FINGER_TRAVEL * (gripper + 1.0) / 2.0
+
+    def apply(self, action) -> np.ndarray:
+        """Validate and apply one action; returns the clipped action."""
+        a = validate_action(action)
+        cfg = self.config
+        tcp = self.data.site_xpos[self.tcp_id]
+        # translation: accumulate, then clamp to the box and to a ball around the tcp
+        pos = self.data.mocap_pos[self.mocap_id] + cfg.pos_scale * a[:3]
+        pos = np.clip(pos, self.low, self.high)
+        err = pos - tcp
+        n = np.linalg.norm(err)
+        if n > cfg.max_pos_error:
+            pos = tcp + err * (cfg.max_pos_error / n)
+        self.data.mocap_pos[self.mocap_id] = np.clip(pos, self.low, self.high)
+        # rotation: world-frame axis-angle on the left, then clamp the angle to the tcp
+        dq = np.zeros(4)
+        mujoco.mju_axisAngle2Quat(dq, a[3:6] / (np.linalg.norm(a[3:6]) + 1e-12),
+                                  cfg.rot_scale * np.linalg.norm(a[3:6]))
+        q = np.zeros(4)
+        mujoco.mju_mulQuat(q, dq, self.data.mocap_quat[self.mocap_id])
+        mujoco.mju_normalize4(q)
+        tq = self.tcp_quat
+        mujoco.mju_negQuat(self._tmp_q, tq)
+        mujoco.mju_mulQuat(self._tmp_q2, q, self._tmp_q)  # rotation from tcp to target
+        vel = np.zeros(3)
+        mujoco.mju_quat2Vel(vel, self._tmp_q2, 1.0)
+        ang = np.linalg.norm(vel)
+        if ang > cfg.max_rot_error:
+            mujoco.mju_axisAngle2Quat(self._tmp_q, vel / ang, cfg.max_rot_error)
+            mujoco.mju_mulQuat(q, self._tmp_q, tq)
+        self.data.mocap_quat[self.mocap_id] = q
+        self.data.ctrl[self.grip_act] = FINGER_TRAVEL * (a[6] + 1.0) / 2.0
+        return a
+
+    def delta_action_to(
+        self, pos: np.ndarray, mat: np.ndarray | None = None, gripper: float = -1.0,
+        *, from_target: bool = True,
+    ) -> np.ndarray:
+        """The action that moves the target towards ``pos`` (and ``mat``), clipped to one step.
+
+        Used by the scripted experts: ``a = clip((goal - target) / pos_scale, -1, 1)``.
+
+        Args:
+            pos: desired TCP position.
+            mat: desired TCP rotation matrix (``None`` keeps the orientation).
+            gripper: gripper command in ``[-1, 1]``.
+            from_target: measure the error from the current target (default) or the TCP.
+        """
+        cfg = self.config
+        ref = self.data.mocap_pos[self.mocap_id] if from_target else self.tcp_pos
+        a = np.zeros(ACTION_DIM)
+        a[:3] = np.clip((np.asarray(pos) - ref) / cfg.pos_scale, -1.0, 1.0)
+        if mat is not None:
+            cur = self.data.mocap_quat[self.mocap_id] if from_target else self.tcp_quat
+            qd = np.zeros(4)
+            mujoco.mju_mat2Quat(qd, np.asarray(mat, dtype=np.float64).reshape(9))
+            mujoco.mju_negQuat(self._tmp_q, cur)
+            mujoco.mju_mulQuat(self._tmp_q2, qd, self._tmp_q)
+            vel = np.zeros(3)
+            mujoco.mju_quat2Vel(vel, self._tmp_q2, 1.0)
+            a[3:6] = np.clip(vel / cfg.rot_scale, -1.0, 1.0)
+        a[6] = gripper
+        return a
+
+
+def rotation_angle_between(mat_a: np.ndarray, mat_b: np.ndarray) -> float:
+    """Angle of the relative rotation between two rotation matrices [rad]."""
+    r = np.asarray(mat_a).T @ np.asarray(mat_b)
+    return float(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+
+

@@ -1,0 +1,1 @@
+"""The five UR7e tasks (imported lazily by the Gymnasium registry)."""

@@ -1,0 +1,1 @@
+"""UniIntervene on TorchRL."""
