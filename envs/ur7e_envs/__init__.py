@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-__all__ = ["TASKS", "TASK_CLASSES", "env_id", "make"]
+__all__ = ["TASKS", "TASK_CLASSES", "EXTRA_TASKS", "env_id", "make"]
 
 #: task name -> (entry point, horizon in 10 Hz steps)
 TASK_CLASSES: dict[str, tuple[str, int]] = {
@@ -25,13 +25,15 @@ TASK_CLASSES: dict[str, tuple[str, int]] = {
     "FoldTowel": ("ur7e_envs.tasks.fold_towel:FoldTowelEnv", 120),
 }
 TASKS: tuple[str, ...] = tuple(TASK_CLASSES)
+#: extra tasks that are not part of the paper's benchmark (templates, test fixtures)
+EXTRA_TASKS: dict[str, tuple[str, int]] = {"Reach": ("ur7e_envs.tasks.reach:ReachEnv", 50)}
 
 
 def env_id(task: str) -> str:
     """Gymnasium id of a task name (``"PickEggplant"`` -> ``"ur7e_envs/PickEggplant-v0"``)."""
     if task.startswith("ur7e_envs/"):
         return task
-    if task not in TASK_CLASSES:
+    if task not in TASK_CLASSES and task not in EXTRA_TASKS:
         raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")
     return f"ur7e_envs/{task}-v0"
 
@@ -41,7 +43,7 @@ def make(task: str, **kwargs) -> gym.Env:
     return gym.make(env_id(task), **kwargs)
 
 
-for _name, (_entry, _horizon) in TASK_CLASSES.items():
+for _name, (_entry, _horizon) in {**TASK_CLASSES, **EXTRA_TASKS}.items():
     _id = f"ur7e_envs/{_name}-v0"
     if _id not in gym.registry:
         gym.register(_id, entry_point=_entry, max_episode_steps=_horizon)

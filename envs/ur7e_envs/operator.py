@@ -1,0 +1,316 @@
+"""The simulated human operator: the "human" whose takeover steps IR counts.
+
+A HIL-SERL operator watches the robot and grabs the SpaceMouse when the policy explores
+unproductively. :class:`SimulatedOperator` reproduces that from the privileged task
+progress and safety signal:
+
+1. **Watching** (policy in control). A stagnation clock counts the steps since progress
+   last rose by at least ``min_progress``; the operator *notices* a problem when the
+   clock reaches ``patience`` (``repeat_patience`` after it has already helped once in the
+   episode: operators get less patient), when progress regresses more than
+   ``regress_tolerance`` below the episode's best, or at once when the task reports a
+   safety violation (``info["unsafe"]``).
+2. **Reacting.** The policy keeps acting for ``reaction_delay`` more steps (human reaction
+   time), then the operator takes over.
+3. **Takeover.** The operator drives the task's scripted expert through a SpaceMouse model:
+   a per-takeover speed gain, correlated (AR(1)) hand noise, a dead-zone, a deflection
+   limit and a binary gripper button.
+4. **Hand-back** once progress has recovered, i.e. risen ``recover_delta`` above
+   ``max(best, progress at takeover)`` (after at least ``min_takeover`` steps), or on
+   success, or after ``max_takeover`` steps.
+
+Defaults follow HIL-SERL practice (``../shared/notes/anchors.md``): let the policy explore
+about 20-30 steps (2-3 s at 10 Hz) before intervening, SpaceMouse deltas with a
+dead-zone (HIL-SERL's intervention test is ``norm > 1e-3``), button-driven gripper.
+
+:class:`OperatorWrapper` exposes it as a Gymnasium wrapper: it executes the operator's
+action while the operator intervenes and reports ``info["intervener"]`` (0 policy,
+2 human), ``info["policy_action"]`` (what the policy proposed) and
+``info["executed_action"]`` (what the env ran). :class:`InterventionInfoWrapper` reports the
+same keys without ever intervening (for evaluation and for the agentic-only runs).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from .control import ACTION_DIM, validate_action
+
+__all__ = [
+    "POLICY",
+    "AGENT",
+    "HUMAN",
+    "OperatorConfig",
+    "OperatorPhase",
+    "SimulatedOperator",
+    "InterventionInfoWrapper",
+    "OperatorWrapper",
+]
+
+#: values of ``info["intervener"]``
+POLICY, AGENT, HUMAN = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class OperatorConfig:
+    """Parameters of the simulated operator (the same for every method).
+
+    Args:
+        patience: steps without a progress rise of ``min_progress`` before the operator
+            notices stagnation (HIL-SERL: let the policy explore 20-30 steps).
+        repeat_patience: patience after a hand-back within the same episode.
+        min_progress: the rise of progress that resets the stagnation clock.
+        regress_tolerance: a drop of progress this far below the episode's best counts as
+            regression.
+        reaction_delay: steps between noticing and taking over (0.3 s at 10 Hz).
+        recover_delta: hand back once progress exceeds ``max(best, progress at takeover)``
+            by this much.
+        min_takeover: minimum takeover length (steps).
+        max_takeover: maximum takeover length (steps); the operator then hands back anyway.
+        speed_gain: ``(low, high)`` of the per-takeover gain on the expert's deflection.
+        noise_std: standard deviation of the hand noise on the six motion dimensions.
+        noise_correlation: AR(1) coefficient of the hand noise (0 = white).
+        dead_zone: deflections with ``|a| < dead_zone`` read as zero (SpaceMouse dead-zone).
+        max_deflection: the operator's deflection is clipped to ``[-max_deflection,
+            max_deflection]``.
+        seed: base seed of the operator's noise (combined with the env's reset seed).
+    """
+
+    patience: int = 20
+    repeat_patience: int = 12
+    min_progress: float = 0.02
+    regress_tolerance: float = 0.15
+    reaction_delay: int = 3
+    recover_delta: float = 0.25
+    min_takeover: int = 8
+    max_takeover: int = 40
+    speed_gain: tuple[float, float] = (0.7, 1.0)
+    noise_std: float = 0.05
+    noise_correlation: float = 0.7
+    dead_zone: float = 0.02
+    max_deflection: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("patience", "repeat_patience", "min_takeover", "max_takeover"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"OperatorConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.reaction_delay < 0:
+            raise ValueError(f"OperatorConfig.reaction_delay must be >= 0, got {self.reaction_delay}")
+        if self.min_takeover > self.max_takeover:
+            raise ValueError("OperatorConfig.min_takeover must be <= max_takeover")
+        lo, hi = self.speed_gain
+        if not 0 < lo <= hi:
+            raise ValueError(f"OperatorConfig.speed_gain must satisfy 0 < low <= high, got {self.speed_gain}")
+        if self.noise_std < 0 or not 0 <= self.noise_correlation < 1:
+            raise ValueError("OperatorConfig.noise_std must be >= 0 and noise_correlation in [0, 1)")
+
+
+class OperatorPhase(enum.IntEnum):
+    """What the operator is doing."""
+
+    WATCHING = 0
+    REACTING = 1
+    INTERVENING = 2
+
+
+class SimulatedOperator:
+    """Decides when to take over and produces SpaceMouse-like actions from an expert.
+
+    Args:
+        config: the operator's parameters.
+
+    Examples:
+        >>> op = SimulatedOperator(OperatorConfig(patience=2, reaction_delay=0))
+        >>> op.reset(seed=0)
+        >>> [op.observe(progress=0.0, unsafe=False, success=False) for _ in range(3)]
+        [False, True, True]
+    """
+
+    def __init__(self, config: OperatorConfig | None = None):
+        self.config = config or OperatorConfig()
+        self.rng = np.random.default_rng(self.config.seed)
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode (``seed`` re-seeds the noise together with ``config.seed``)."""
+        if seed is not None:
+            self.rng = np.random.default_rng([self.config.seed, int(seed)])
+        self.phase = OperatorPhase.WATCHING
+        self.best = 0.0
+        self.reference = None
+        self.clock = 0
+        self.countdown = 0
+        self.helped = False
+        self.takeover_steps = 0
+        self.takeover_start = 0.0
+        self.takeovers = 0
+        self.gain = 1.0
+        self.noise = np.zeros(6)
+        self.reason = ""
+
+    @property
+    def intervening(self) -> bool:
+        return self.phase == OperatorPhase.INTERVENING
+
+    def observe(self, progress: float, unsafe: bool, success: bool) -> bool:
+        """Update from the latest step; returns whether the operator controls the next step."""
+        cfg = self.config
+        p = float(progress)
+        if self.reference is None:
+            self.reference = p
+        if self.phase == OperatorPhase.INTERVENING:
+            self.takeover_steps += 1
+            self.best = max(self.best, p)
+            goal = min(1.0, max(self.best_at_takeover, self.takeover_start) + cfg.recover_delta)
+            recovered = self.takeover_steps >= cfg.min_takeover and p >= goal
+            if success or recovered or self.takeover_steps >= cfg.max_takeover:
+                self._hand_back(p)
+            return self.intervening
+        # watching or reacting
+        if p >= self.reference + cfg.min_progress:
+            self.reference, self.clock = p, 0
+        else:
+            self.clock += 1
+        self.best = max(self.best, p)
+        if self.phase == OperatorPhase.WATCHING and not success:
+            patience = cfg.repeat_patience if self.helped else cfg.patience
+            reason = ""
+            if unsafe:
+                reason = "unsafe"
+            elif p < self.best - cfg.regress_tolerance:
+                reason = "regression"
+            elif self.clock >= patience:
+                reason = "stagnation"
+            if reason:
+                self.reason = reason
+                self.phase = OperatorPhase.REACTING
+                self.countdown = cfg.reaction_delay
+        if self.phase == OperatorPhase.REACTING:
+            if success:
+                self.phase = OperatorPhase.WATCHING
+            elif self.countdown <= 0:
+                self._take_over(p)
+            else:
+                self.countdown -= 1
+        return self.intervening
+
+    def _take_over(self, p: float) -> None:
+        lo, hi = self.config.speed_gain
+        self.phase = OperatorPhase.INTERVENING
+        self.takeover_steps = 0
+        self.takeover_start = p
+        self.best_at_takeover = self.best
+        self.takeovers += 1
+        self.gain = float(self.rng.uniform(lo, hi))
+        self.noise = np.zeros(6)
+
+    def _hand_back(self, p: float) -> None:
+        self.phase = OperatorPhase.WATCHING
+        self.helped = True
+        self.reference, self.clock = p, 0
+        self.best = max(self.best, p)
+
+    def act(self, expert_action: np.ndarray) -> np.ndarray:
+        """The operator's SpaceMouse action given the expert's action."""
+        cfg = self.config
+        a = validate_action(expert_action)
+        rho = cfg.noise_correlation
+        self.noise = rho * self.noise + np.sqrt(1 - rho**2) * cfg.noise_std * self.rng.standard_normal(6)
+        motion = self.gain * a[:6] + self.noise
+        motion[np.abs(motion) < cfg.dead_zone] = 0.0
+        motion = np.clip(motion, -cfg.max_deflection, cfg.max_deflection)
+        gripper = 1.0 if a[6] > 0 else -1.0  # button
+        return np.concatenate([motion, [gripper]])
+
+
+class InterventionInfoWrapper(gym.Wrapper):
+    """Reports ``intervener``, ``policy_action`` and ``executed_action`` without intervening.
+
+    Args:
+        env: a UR7e task env (or any env whose actions are 7-D).
+
+    Examples:
+        >>> import ur7e_envs
+        >>> env = InterventionInfoWrapper(ur7e_envs.make("PickEggplant"))
+        >>> _, info = env.reset(seed=0); int(info["intervener"])
+        0
+    """
+
+    def _tag(self, info: dict, policy_action, executed, intervener: int) -> dict:
+        info = dict(info)
+        info["intervener"] = np.int64(intervener)
+        info["policy_action"] = np.asarray(policy_action, dtype=np.float32)
+        info["executed_action"] = np.asarray(executed, dtype=np.float32)
+        return info
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        zero = np.zeros(ACTION_DIM, dtype=np.float32)
+        return obs, self._tag(info, zero, zero, POLICY)
+
+    def step(self, action):
+        a = validate_action(action)
+        obs, reward, terminated, truncated, info = self.env.step(a)
+        return obs, reward, terminated, truncated, self._tag(info, a, a, POLICY)
+
+
+class OperatorWrapper(InterventionInfoWrapper):
+    """Gymnasium wrapper in which the simulated operator takes over from the policy.
+
+    While the operator intervenes the env executes the operator's action (the expert through
+    the SpaceMouse model) instead of the policy's. ``info`` reports ``intervener`` (0 policy,
+    2 human), ``policy_action``, ``executed_action``, ``operator_phase`` and
+    ``operator_takeovers`` (takeovers so far in the episode).
+
+    Args:
+        env: a UR7e task env (must provide ``env.unwrapped.expert_action()``).
+        config: the operator's parameters.
+
+    Examples:
+        >>> import numpy as np, ur7e_envs
+        >>> env = OperatorWrapper(ur7e_envs.make("PickEggplant"))
+        >>> _, info = env.reset(seed=0)
+        >>> for _ in range(30):
+        ...     _, _, _, _, info = env.step(np.zeros(7))
+        >>> int(info["intervener"])  # the zero policy stalled: the operator took over
+        2
+    """
+
+    def __init__(self, env: gym.Env, config: OperatorConfig | None = None):
+        super().__init__(env)
+        if not hasattr(env.unwrapped, "expert_action"):
+            raise TypeError("OperatorWrapper needs an env with an expert_action() method")
+        self.operator = SimulatedOperator(config)
+
+    @property
+    def config(self) -> OperatorConfig:
+        return self.operator.config
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        self.operator.reset(seed)
+        self.operator.observe(info["progress"], bool(info.get("unsafe", False)), bool(info["success"]))
+        return obs, self._operator_info(info)
+
+    def _operator_info(self, info: dict) -> dict:
+        info["operator_phase"] = int(self.operator.phase)
+        info["operator_takeovers"] = int(self.operator.takeovers)
+        return info
+
+    def step(self, action):
+        policy_action = validate_action(action)
+        human = self.operator.intervening
+        executed = self.operator.act(self.env.unwrapped.expert_action()) if human else policy_action
+        obs, reward, terminated, truncated, info = self.env.step(executed)
+        info = self._tag(info, policy_action, executed, HUMAN if human else POLICY)
+        self.operator.observe(info["progress"], bool(info.get("unsafe", False)), bool(info["success"]))
+        return obs, reward, terminated, truncated, self._operator_info(info)
+
+    def config_dict(self) -> dict[str, Any]:
+        return asdict(self.config)

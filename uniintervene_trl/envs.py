@@ -1,0 +1,195 @@
+"""TorchRL side of the UR7e tasks: ``make_env`` builds a ``TransformedEnv`` over ``GymEnv``.
+
+The env reads ``success``, ``progress``, ``intervener``, ``policy_action``,
+``executed_action``, ``sim_error`` and ``unsafe`` from the Gymnasium ``info`` into the
+tensordict (under ``"next"`` after a step), and applies the standard transforms
+``InitTracker``, ``StepCounter``, ``RewardSum``, ``DoubleToFloat`` and, in pixel modes,
+``ToTensorImage`` on ``pixels_scene`` / ``pixels_wrist`` (uint8 HWC -> float CHW in [0, 1]).
+The state vector is ``"observation"`` (``GymEnv`` renames the Gymnasium ``"state"`` key).
+
+``progress`` is privileged: the simulated operator and evaluation use it; a policy must not.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+from tensordict import NestedKey
+from torchrl.data import Binary, Composite, Unbounded
+from torchrl.envs import (
+    Compose,
+    DoubleToFloat,
+    EnvBase,
+    EnvCreator,
+    InitTracker,
+    ParallelEnv,
+    RewardSum,
+    SerialEnv,
+    StepCounter,
+    ToTensorImage,
+    Transform,
+    TransformedEnv,
+)
+from torchrl.envs.libs.gym import GymWrapper, default_info_dict_reader
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+__all__ = ["INFO_KEYS", "PIXEL_KEYS", "InfoReader", "info_spec", "make_gym_env", "make_env"]
+
+#: keys of the Gymnasium info read into the tensordict
+INFO_KEYS: tuple[str, ...] = (
+    "success",
+    "progress",
+    "intervener",
+    "policy_action",
+    "executed_action",
+    "sim_error",
+    "unsafe",
+)
+PIXEL_KEYS: tuple[str, str] = ("pixels_scene", "pixels_wrist")
+
+
+def info_spec(action_dim: int = 7) -> Composite:
+    """Specs of the info entries read into the tensordict (per env, unbatched)."""
+    return Composite(
+        success=Binary(n=1, shape=(1,), dtype=torch.bool),
+        progress=Unbounded(shape=(1,), dtype=torch.float32),
+        intervener=Unbounded(shape=(1,), dtype=torch.int64),
+        policy_action=Unbounded(shape=(action_dim,), dtype=torch.float32),
+        executed_action=Unbounded(shape=(action_dim,), dtype=torch.float32),
+        sim_error=Binary(n=1, shape=(1,), dtype=torch.bool),
+        unsafe=Binary(n=1, shape=(1,), dtype=torch.bool),
+    )
+
+
+class InfoReader(default_info_dict_reader):
+    """Reads the task/operator info entries with fixed shapes and dtypes (missing -> zeros).
+
+    Args:
+        keys: info keys to read (default :data:`INFO_KEYS`).
+        spec: their specs (default :func:`info_spec`).
+    """
+
+    def __init__(self, keys: Sequence[str] = INFO_KEYS, spec: Composite | None = None):
+        spec = info_spec() if spec is None else spec
+        super().__init__(list(keys), spec=spec)
+
+    def __call__(self, info_dict, tensordict):
+        for key in self.keys:
+            spec = self.info_spec[key]
+            if key in info_dict:
+                val = torch.as_tensor(np.asarray(info_dict[key]), dtype=spec.dtype).reshape(spec.shape)
+            else:
+                val = spec.zero()
+            tensordict.set(key, val.to(tensordict.device) if tensordict.device is not None else val)
+        return tensordict
+
+
+def make_gym_env(
+    task: str,
+    obs_mode: str = "state",
+    *,
+    image_size: int = 128,
+    operator=False,
+    max_episode_steps: int | None = None,
+    **task_kwargs,
+):
+    """The Gymnasium env of a task, wrapped with the operator (or the info-only wrapper).
+
+    Args:
+        task: task name (``"PickEggplant"``) or Gymnasium id.
+        obs_mode: ``"state"``, ``"pixels"`` or ``"state+pixels"``.
+        image_size: camera resolution in pixel modes.
+        operator: ``False`` (no takeovers, info keys only), ``True`` (default
+            :class:`~ur7e_envs.operator.OperatorConfig`) or an ``OperatorConfig``.
+        max_episode_steps: override of the task horizon.
+        **task_kwargs: passed to the task constructor.
+    """
+    import ur7e_envs
+    from ur7e_envs.operator import InterventionInfoWrapper, OperatorConfig, OperatorWrapper
+
+    kwargs = dict(obs_mode=obs_mode, image_size=image_size, **task_kwargs)
+    if max_episode_steps is not None:
+        kwargs["max_episode_steps"] = int(max_episode_steps)
+    env = ur7e_envs.make(task, **kwargs)
+    if operator is False or operator is None:
+        return InterventionInfoWrapper(env)
+    config = OperatorConfig() if operator is True else operator
+    if not isinstance(config, OperatorConfig):
+        raise TypeError(f"operator must be a bool or an OperatorConfig, got {type(operator).__name__}")
+    return OperatorWrapper(env, config)
+
+
+def _single_env(task, obs_mode, image_size, operator, max_episode_steps, device, task_kwargs) -> EnvBase:
+    genv = make_gym_env(
+        task, obs_mode, image_size=image_size, operator=operator,
+        max_episode_steps=max_episode_steps, **task_kwargs,
+    )
+    env = GymWrapper(genv, device=device)
+    env.set_info_dict_reader(InfoReader())
+    return env
+
+
+def make_env(
+    task: str,
+    obs_mode: str = "state",
+    num_envs: int = 1,
+    parallel: bool = False,
+    *,
+    image_size: int = 128,
+    operator=False,
+    max_episode_steps: int | None = None,
+    seed: int | None = None,
+    device: str | torch.device = "cpu",
+    transforms: Sequence[Transform] = (),
+    **task_kwargs,
+) -> TransformedEnv:
+    """A TorchRL env of a UR7e task with the standard transforms.
+
+    Args:
+        task: task name (``"PickEggplant"``, ...) or Gymnasium id.
+        obs_mode: ``"state"``, ``"pixels"`` or ``"state+pixels"``.
+        num_envs: number of copies; 1 gives an unbatched env, more a batched env.
+        parallel: with ``num_envs > 1``, ``ParallelEnv`` (worker processes) instead of
+            ``SerialEnv``.
+        image_size: camera resolution in pixel modes.
+        operator: ``False``, ``True`` or an :class:`~ur7e_envs.operator.OperatorConfig`:
+            the simulated human takes over inside each env (its takeovers appear as
+            ``("next", "intervener") == 2`` and ``("next", "executed_action")``).
+        max_episode_steps: override of the task horizon.
+        seed: seed the env(s) (``env.set_seed``).
+        device: device of the tensordicts.
+        transforms: extra transforms appended after the standard ones (e.g. the agentic
+            intervention transform, which should come last).
+        **task_kwargs: passed to the task constructor.
+
+    Examples:
+        >>> env = make_env("PickEggplant", obs_mode="state")
+        >>> td = env.rollout(3)
+        >>> td["next", "progress"].shape
+        torch.Size([3, 1])
+    """
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+    args = (task, obs_mode, image_size, operator, max_episode_steps, device, dict(task_kwargs))
+
+    def create() -> EnvBase:
+        return _single_env(*args)
+
+    if num_envs == 1:
+        base: EnvBase = create()
+    else:
+        batched: Callable = ParallelEnv if parallel else SerialEnv
+        base = batched(num_envs, EnvCreator(create), device=device)
+    ts: list[Transform] = [InitTracker(), StepCounter(), RewardSum(), DoubleToFloat()]
+    if obs_mode != "state":
+        keys: list[NestedKey] = list(PIXEL_KEYS)
+        ts.append(ToTensorImage(in_keys=keys, out_keys=keys))
+    ts.extend(transforms)
+    env = TransformedEnv(base, Compose(*ts))
+    if seed is not None:
+        env.set_seed(int(seed))
+    return env
