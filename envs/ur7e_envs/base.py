@@ -328,18 +328,20 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
         sim_error = self._physics()
         if sim_error:
             logger.warning("%s: MuJoCo instability at step %d; episode truncated", self.task_name, self._steps)
-            info = self._info(sim_error=True)
-            return self._last_obs, 0.0, False, True, info
+            return self._last_obs_copy(), 0.0, False, True, self._info(sim_error=True)
         self._after_physics()
         self._steps += 1
         self._status = self._evaluate()
         obs = self._observation()
         if not all(np.isfinite(v).all() for v in obs.values() if v.dtype.kind == "f"):
             logger.warning("%s: non-finite observation at step %d; episode truncated", self.task_name, self._steps)
-            return self._last_obs, 0.0, False, True, self._info(sim_error=True)
+            return self._last_obs_copy(), 0.0, False, True, self._info(sim_error=True)
         self._last_obs = obs
         success = bool(self._status.success)
         return obs, float(success), success, False, self._info()
+
+    def _last_obs_copy(self) -> dict[str, np.ndarray]:
+        return {k: v.copy() for k, v in self._last_obs.items()}
 
     def render(self):
         if self.render_mode != "rgb_array":

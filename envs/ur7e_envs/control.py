@@ -68,8 +68,8 @@ def validate_action(action) -> np.ndarray:
         ValueError: wrong shape, or NaN/inf entries (the message names the dimensions).
 
     Examples:
-        >>> validate_action([2, 0, 0, 0, 0, 0, -1])[0]
-        1.0
+        >>> validate_action([2, 0, 0, 0, 0, 0, -1]).tolist()
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]
     """
     a = np.array(action, dtype=np.float64).reshape(-1)
     if a.shape != (ACTION_DIM,):
@@ -97,12 +97,14 @@ class CartesianController:
 
     Examples:
         >>> import mujoco
-        >>> from ur7e_envs.robot import build_model_xml
+        >>> from ur7e_envs.robot import build_model_xml, solve_ik
         >>> m = mujoco.MjModel.from_xml_string(build_model_xml()); d = mujoco.MjData(m)
+        >>> _ = solve_ik(m, d, np.array([0.45, 0.0, 0.25]), np.diag([1.0, -1.0, -1.0]))
         >>> mujoco.mj_forward(m, d)
         >>> c = CartesianController(m, d, ControlConfig()); c.reset_target()
-        >>> c.apply([1, 0, 0, 0, 0, 0, -1]); bool(c.target_pos[0] > c.tcp_pos[0])
-        True
+        >>> _ = c.apply([1, 0, 0, 0, 0, 0, -1])
+        >>> round(float(c.target_pos[0] - c.tcp_pos[0]), 3)
+        0.02
     """
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, config: ControlConfig):

@@ -128,8 +128,8 @@ class SimulatedOperator:
     Examples:
         >>> op = SimulatedOperator(OperatorConfig(patience=2, reaction_delay=0))
         >>> op.reset(seed=0)
-        >>> [op.observe(progress=0.0, unsafe=False, success=False) for _ in range(3)]
-        [False, True, True]
+        >>> [op.observe(progress=0.0, unsafe=False, success=False) for _ in range(4)]
+        [False, False, True, True]
     """
 
     def __init__(self, config: OperatorConfig | None = None):
@@ -162,8 +162,9 @@ class SimulatedOperator:
         """Update from the latest step; returns whether the operator controls the next step."""
         cfg = self.config
         p = float(progress)
-        if self.reference is None:
-            self.reference = p
+        if self.reference is None:  # first observation of the episode
+            self.reference, self.best, self.clock = p, p, 0
+            return False
         if self.phase == OperatorPhase.INTERVENING:
             self.takeover_steps += 1
             self.best = max(self.best, p)
