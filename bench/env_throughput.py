@@ -1,0 +1,91 @@
+"""Env throughput per task and observation mode, side by side with the bare physics loop.
+
+For each task and obs mode: env steps/s of ``gym.make(...).step`` driven by the scripted
+expert (the expert's own compute is excluded from the timing), and the steps/s of the bare
+physics loop of the same model (``mj_step`` with the same substeps, nothing else), measured
+in the same run. ``ratio`` = env time per step / bare time per step (the wrapper overhead;
+target <= 1.3 in state mode).
+
+Targets on one core: rigid tasks >= 250 steps/s in state mode and >= 100 with two 128 px
+cameras; FoldTowel >= 60 in state mode.
+
+    python bench/env_throughput.py --steps 300
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+import ur7e_envs  # noqa: E402
+
+TARGETS = {"state": 250.0, "pixels": 100.0, "state+pixels": 100.0}
+TOWEL_TARGET = {"state": 60.0}
+
+
+def env_rate(task: str, obs_mode: str, steps: int, image_size: int) -> float:
+    env = ur7e_envs.make(task, obs_mode=obs_mode, image_size=image_size)
+    base = env.unwrapped
+    env.reset(seed=0)
+    seed, elapsed = 0, 0.0
+    for _ in range(steps):
+        a = base.expert_action()
+        t0 = time.perf_counter()
+        _, _, term, trunc, _ = env.step(a)
+        elapsed += time.perf_counter() - t0
+        if term or trunc:
+            seed += 1
+            env.reset(seed=seed)
+    env.close()
+    return steps / elapsed
+
+
+def bare_rate(task: str, steps: int) -> float:
+    env = ur7e_envs.make(task, obs_mode="state")
+    env.reset(seed=0)
+    base = env.unwrapped
+    m, d = base.model, base.data
+    n = base.control.substeps
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(m, d, nstep=n)
+    rate = steps / (time.perf_counter() - t0)
+    env.close()
+    return rate
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", nargs="+", choices=ur7e_envs.TASKS, default=list(ur7e_envs.TASKS))
+    p.add_argument("--mode", nargs="+", default=["state", "pixels", "state+pixels"])
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--image-size", type=int, default=128)
+    p.add_argument("--json", default=None, help="also write the rows as JSON here")
+    args = p.parse_args()
+    rows = []
+    print(f"{'task':<16}{'mode':<14}{'env steps/s':>12}{'bare steps/s':>14}{'ratio':>8}{'target':>8}  ok")
+    for task in args.task:
+        bare = bare_rate(task, args.steps)
+        for mode in args.mode:
+            rate = env_rate(task, mode, args.steps, args.image_size)
+            target = (TOWEL_TARGET if task == "FoldTowel" else TARGETS).get(mode)
+            ok = "-" if target is None else ("yes" if rate >= target else "NO")
+            rows.append({"task": task, "mode": mode, "env_steps_per_s": rate, "bare_steps_per_s": bare,
+                         "ratio": bare / rate, "target": target})
+            tgt = f"{target:.0f}" if target else "-"
+            print(f"{task:<16}{mode:<14}{rate:>12.0f}{bare:>14.0f}{bare / rate:>8.2f}{tgt:>8}  {ok}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
