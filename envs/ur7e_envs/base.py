@@ -234,7 +234,8 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
 
     @property
     def gripper_closed_command(self) -> bool:
-        return bool(self.data.ctrl[self.controller.grip_act] > 0.5 * FINGER_TRAVEL)
+        """Whether the gripper is commanded closed (the action's button state, held)."""
+        return self.controller.gripper_command_closed
 
     # ----------------------------------------------------------- observation
     def _proprio(self) -> np.ndarray:
@@ -295,7 +296,7 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
         solve_ik(m, d, pos, mat)
         d.qvel[:] = 0.0
         fq = self.controller.finger_qadr
-        d.qpos[fq] = FINGER_TRAVEL * (gripper + 1.0) / 2.0
+        d.qpos[fq] = FINGER_TRAVEL if gripper > 0 else 0.0
         mujoco.mj_forward(m, d)
         self.controller.reset_target(gripper)
         self._after_arm_reset(rng)

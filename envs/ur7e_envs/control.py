@@ -6,7 +6,9 @@ towards (``F = K e - D v``, capped per axis, see :class:`~ur7e_envs.robot.Impeda
 * ``a[0:3]``: delta position, ``pos_scale`` metres per step at ``|a| = 1`` (world frame);
 * ``a[3:6]``: delta rotation as an axis-angle vector, ``rot_scale`` radians per step
   (world frame, applied on the left of the target orientation);
-* ``a[6]``: gripper command, absolute: ``-1`` fully open (85 mm), ``+1`` fully closed.
+* ``a[6]``: gripper button (HIL-SERL convention): ``> 0.5`` closes (grip force capped),
+  ``< -0.5`` opens fully (85 mm), anything in between holds the last command, so a zero
+  action keeps a grasp.
 
 The target accumulates deltas but is clamped to the task's workspace box and to within
 ``max_pos_error`` / ``max_rot_error`` of the current TCP pose, so the pull, hence the contact
@@ -24,10 +26,12 @@ import numpy as np
 
 from .robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains
 
-__all__ = ["ACTION_DIM", "ACTION_NAMES", "ControlConfig", "CartesianController", "validate_action", "rotation_angle_between", "quat_to_mat"]
+__all__ = ["ACTION_DIM", "ACTION_NAMES", "GRIPPER_THRESHOLD", "ControlConfig", "CartesianController", "validate_action", "rotation_angle_between", "quat_to_mat"]
 
 ACTION_DIM = 7
 ACTION_NAMES = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
+#: |a[6]| above this opens / closes the gripper; below, the last command is held
+GRIPPER_THRESHOLD = 0.5
 
 
 @dataclass(frozen=True)
@@ -157,11 +161,11 @@ class CartesianController:
 
     # ---------------------------------------------------------------- control
     def reset_target(self, gripper: float = -1.0) -> None:
-        """Put the target on the TCP (no pull) and set the gripper command."""
+        """Put the target on the TCP (no pull) and set the gripper (``> 0`` closed)."""
         self.data.mocap_pos[self.mocap_id] = self.tcp_pos
         self.data.mocap_quat[self.mocap_id] = self.tcp_quat
         self.data.ctrl[self.imp_acts] = 0.0
-        self.data.ctrl[self.grip_act] = FINGER_TRAVEL * (gripper + 1.0) / 2.0
+        self.data.ctrl[self.grip_act] = FINGER_TRAVEL if gripper > 0 else 0.0
 
     def apply(self, action) -> np.ndarray:
         """Validate and apply one action; returns the clipped action."""
@@ -193,8 +197,16 @@ class CartesianController:
             mujoco.mju_axisAngle2Quat(self._tmp_q, vel / ang, cfg.max_rot_error)
             mujoco.mju_mulQuat(q, self._tmp_q, tq)
         self.data.mocap_quat[self.mocap_id] = q
-        self.data.ctrl[self.grip_act] = FINGER_TRAVEL * (a[6] + 1.0) / 2.0
+        if a[6] > GRIPPER_THRESHOLD:
+            self.data.ctrl[self.grip_act] = FINGER_TRAVEL
+        elif a[6] < -GRIPPER_THRESHOLD:
+            self.data.ctrl[self.grip_act] = 0.0
         return a
+
+    @property
+    def gripper_command_closed(self) -> bool:
+        """Whether the gripper is currently commanded closed."""
+        return bool(self.data.ctrl[self.grip_act] > 0.5 * FINGER_TRAVEL)
 
     def delta_action_to(
         self, pos: np.ndarray, mat: np.ndarray | None = None, gripper: float = -1.0,

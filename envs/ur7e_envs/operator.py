@@ -82,11 +82,11 @@ class OperatorConfig:
     """
 
     patience: int = 20
-    repeat_patience: int = 12
+    repeat_patience: int = 10
     min_progress: float = 0.02
     regress_tolerance: float = 0.15
     reaction_delay: int = 3
-    recover_delta: float = 0.25
+    recover_delta: float = 0.35
     min_takeover: int = 8
     max_takeover: int = 40
     speed_gain: tuple[float, float] = (0.7, 1.0)
