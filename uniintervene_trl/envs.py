@@ -95,6 +95,7 @@ def make_gym_env(
     image_size: int = 128,
     operator=False,
     max_episode_steps: int | None = None,
+    episode_seeding: tuple[int, int] | None = None,
     **task_kwargs,
 ):
     """The Gymnasium env of a task, wrapped with the operator (or the info-only wrapper).
@@ -106,15 +107,21 @@ def make_gym_env(
         operator: ``False`` (no takeovers, info keys only), ``True`` (default
             :class:`~ur7e_envs.operator.OperatorConfig`) or an ``OperatorConfig``.
         max_episode_steps: override of the task horizon.
+        episode_seeding: ``(run seed, first episode index)``: reset episode ``k`` with a seed
+            derived from both (:class:`~ur7e_envs.wrappers.EpisodeSeeding`), for exactly
+            resumable training runs.
         **task_kwargs: passed to the task constructor.
     """
     import ur7e_envs
+    from ur7e_envs.wrappers import EpisodeSeeding
     from ur7e_envs.operator import InterventionInfoWrapper, OperatorConfig, OperatorWrapper
 
     kwargs = dict(obs_mode=obs_mode, image_size=image_size, **task_kwargs)
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = int(max_episode_steps)
     env = ur7e_envs.make(task, **kwargs)
+    if episode_seeding is not None:
+        env = EpisodeSeeding(env, *episode_seeding)
     if operator is False or operator is None:
         return InterventionInfoWrapper(env)
     config = OperatorConfig() if operator is True else operator
@@ -123,10 +130,11 @@ def make_gym_env(
     return OperatorWrapper(env, config)
 
 
-def _single_env(task, obs_mode, image_size, operator, max_episode_steps, device, task_kwargs) -> EnvBase:
+def _single_env(task, obs_mode, image_size, operator, max_episode_steps, device, episode_seeding,
+                task_kwargs) -> EnvBase:
     genv = make_gym_env(
         task, obs_mode, image_size=image_size, operator=operator,
-        max_episode_steps=max_episode_steps, **task_kwargs,
+        max_episode_steps=max_episode_steps, episode_seeding=episode_seeding, **task_kwargs,
     )
     env = GymWrapper(genv, device=device)
     env.set_info_dict_reader(InfoReader())
@@ -145,6 +153,7 @@ def make_env(
     seed: int | None = None,
     device: str | torch.device = "cpu",
     transforms: Sequence[Transform] = (),
+    episode_seeding: tuple[int, int] | None = None,
     **task_kwargs,
 ) -> TransformedEnv:
     """A TorchRL env of a UR7e task with the standard transforms.
@@ -164,6 +173,8 @@ def make_env(
         device: device of the tensordicts.
         transforms: extra transforms appended after the standard ones (e.g. the agentic
             intervention transform, which should come last).
+        episode_seeding: ``(run seed, first episode index)`` for per-episode seeds (single
+            env only; see :func:`make_gym_env`).
         **task_kwargs: passed to the task constructor.
 
     Examples:
@@ -174,7 +185,10 @@ def make_env(
     """
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-    args = (task, obs_mode, image_size, operator, max_episode_steps, device, dict(task_kwargs))
+    if episode_seeding is not None and num_envs != 1:
+        raise ValueError("episode_seeding is supported with num_envs=1 only")
+    args = (task, obs_mode, image_size, operator, max_episode_steps, device, episode_seeding,
+            dict(task_kwargs))
 
     def create() -> EnvBase:
         return _single_env(*args)
