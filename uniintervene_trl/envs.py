@@ -120,14 +120,15 @@ def make_gym_env(
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = int(max_episode_steps)
     env = ur7e_envs.make(task, **kwargs)
-    if episode_seeding is not None:
-        env = EpisodeSeeding(env, *episode_seeding)
     if operator is False or operator is None:
-        return InterventionInfoWrapper(env)
-    config = OperatorConfig() if operator is True else operator
-    if not isinstance(config, OperatorConfig):
-        raise TypeError(f"operator must be a bool or an OperatorConfig, got {type(operator).__name__}")
-    return OperatorWrapper(env, config)
+        env = InterventionInfoWrapper(env)
+    else:
+        config = OperatorConfig() if operator is True else operator
+        if not isinstance(config, OperatorConfig):
+            raise TypeError(f"operator must be a bool or an OperatorConfig, got {type(operator).__name__}")
+        env = OperatorWrapper(env, config)
+    # outermost, so that the operator's noise is re-seeded from the episode seed as well
+    return EpisodeSeeding(env, *episode_seeding) if episode_seeding is not None else env
 
 
 def _single_env(task, obs_mode, image_size, operator, max_episode_steps, device, episode_seeding,

@@ -1,0 +1,147 @@
+"""HIL trainer: resume equality, checkpoints, IR accounting, episode log."""
+
+from __future__ import annotations
+
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import torch  # noqa: E402
+from torchrl.collectors import Collector  # noqa: E402
+
+from uniintervene_trl.data import HUMAN, collect_demos, load_episodes, tag_transitions  # noqa: E402
+from uniintervene_trl.envs import make_env  # noqa: E402
+from uniintervene_trl.metrics import intervention_rate  # noqa: E402
+from uniintervene_trl.objectives import SACConfig  # noqa: E402
+from uniintervene_trl.trainers import CheckpointError, HILConfig, HILTrainer, load_actor  # noqa: E402
+
+
+def _cfg(**kw):
+    base = dict(task="Reach", total_steps=100, training_starts=20, checkpoint_every=50, eval_episodes=2,
+                progress_bar=False, hidden=(32, 32), sac=SACConfig(batch_size=16), buffer_capacity=1000,
+                operator={"patience": 5})
+    base.update(kw)
+    return HILConfig(**base)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    d = str(tmp_path_factory.mktemp("demos"))
+    collect_demos("Reach", 3, d)
+    return d
+
+
+def _params(trainer):
+    return {k: v.clone() for k, v in trainer.learner.state_dict().items()}
+
+
+def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, demos):
+    full = HILTrainer(_cfg(total_steps=150, demo_path=demos), str(tmp_path / "full"))
+    full_summary = full.train()
+    part = HILTrainer(_cfg(total_steps=100, demo_path=demos), str(tmp_path / "part"))
+    part.train()  # "interrupted" after 100 steps (its checkpoint is the resume point)
+    resumed = HILTrainer(_cfg(total_steps=150, demo_path=demos), str(tmp_path / "part"), resume=True)
+    assert resumed.env_steps == 100
+    res_summary = resumed.train()
+    a, b = _params(full), _params(resumed)
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    assert full_summary["human_steps"] == res_summary["human_steps"]
+    assert len(full.buffer.online) == len(resumed.buffer.online)
+    assert (full.buffer.online[:]["observation"] == resumed.buffer.online[:]["observation"]).all()
+    ep_a = load_episodes(str(tmp_path / "full"))
+    ep_b = load_episodes(str(tmp_path / "part"))
+    assert len(ep_a) == len(ep_b) == full.episodes
+    for x, y in zip(ep_a, ep_b):
+        assert (x["action"] == y["action"]).all()
+
+
+def test_missing_or_corrupt_checkpoint_errors_and_leaves_files(tmp_path):
+    with pytest.raises(CheckpointError, match="no complete checkpoint"):
+        HILTrainer(_cfg(), str(tmp_path / "empty"), resume=True)
+    run = str(tmp_path / "run")
+    HILTrainer(_cfg(total_steps=50), run).train()
+    state = os.path.join(run, "checkpoints", "latest", "state.pt")
+    with open(state, "wb") as f:
+        f.write(b"not a checkpoint")
+    before = sorted(os.listdir(os.path.join(run, "episodes")))
+    with pytest.raises(CheckpointError, match="corrupt"):
+        HILTrainer(_cfg(total_steps=100), run, resume=True)
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_actor(run)
+    assert sorted(os.listdir(os.path.join(run, "episodes"))) == before
+    with open(state, "rb") as f:
+        assert f.read() == b"not a checkpoint"
+
+
+def test_ir_accounting_on_scripted_takeovers():
+    """Zero policy, slow operator, fixed-length takeovers: 5 policy / 4 human steps, repeating."""
+    op = dict(patience=5, repeat_patience=5, reaction_delay=0, min_takeover=4, max_takeover=4, min_progress=0.5,
+              recover_delta=1.0, speed_gain=(0.2, 0.2), noise_std=0.0)
+    from ur7e_envs.operator import OperatorConfig
+
+    env = make_env("Reach", operator=OperatorConfig(**op), max_episode_steps=30, episode_seeding=(0, 0))
+    zero = lambda td: td.set("action", torch.zeros(7))  # noqa: E731
+    collector = Collector(env, zero, frames_per_batch=1, total_frames=-1, trajs_per_batch=1, traj_format="cat")
+    it = iter(collector)
+    humans, totals = [], []
+    for _ in range(2):
+        ep = tag_transitions(next(it).reshape(-1))
+        who = ep["intervener"].squeeze(-1).tolist()
+        assert who == ([0] * 5 + [2] * 4) * 3 + [0] * 3
+        humans.append(sum(w == HUMAN for w in who))
+        totals.append(len(who))
+    collector.shutdown()
+    assert humans == [12, 12]
+    assert intervention_rate(humans, totals) == pytest.approx(0.4)
+
+
+def test_trainer_counts_match_the_episode_log_and_results(tmp_path, demos):
+    run = str(tmp_path / "run")
+    summary = HILTrainer(_cfg(total_steps=120, demo_path=demos), run).train()
+    eps, metas = load_episodes(run, with_meta=True)
+    human = sum(int((e["intervener"] == HUMAN).sum()) for e in eps)
+    steps = sum(e.shape[0] for e in eps)
+    assert summary["human_steps"] == human and summary["env_steps"] == steps
+    assert summary["ir"] == pytest.approx(human / steps)
+    assert [m["episode"] for m in metas] == list(range(len(eps)))
+    for e, m in zip(eps, metas):
+        assert m["length"] == e.shape[0] and m["human_steps"] == int((e["intervener"] == HUMAN).sum())
+        assert m["instruction"] and isinstance(m["seed"], int)
+        for key in ("observation", "action", "policy_action", "intervener", ("next", "observation"),
+                    ("next", "reward"), ("next", "success"), ("next", "progress")):
+            assert key in e.keys(True, True)
+        # executed action != policy action exactly where the human acted
+        human_rows = e["intervener"].squeeze(-1) == HUMAN
+        assert (e["action"][~human_rows] == e["policy_action"][~human_rows].clamp(-1, 1)).all()
+    with open(os.path.join(run, "results.json")) as f:
+        assert json.load(f)["env_steps"] == steps
+    # the demo buffer holds the demos plus every human step
+    trainer = HILTrainer(_cfg(total_steps=120, demo_path=demos), run, resume=True)
+    demo_steps = sum(e.shape[0] for e in load_episodes(demos))
+    assert len(trainer.buffer.demo) == demo_steps + human
+
+
+def test_unknown_method_is_rejected(tmp_path):
+    with pytest.raises(ValueError, match="unknown method"):
+        HILTrainer(_cfg(method="nope"), str(tmp_path))
+
+
+def test_load_actor_round_trip(tmp_path):
+    run = str(tmp_path / "run")
+    trainer = HILTrainer(_cfg(total_steps=60), run)
+    trainer.train()
+    actor, cfg = load_actor(run)
+    obs = torch.randn(4, trainer.state_dim)
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        a = trainer.actor(TensorDict({"observation": obs}, [4]))["action"]
+        b = actor(TensorDict({"observation": obs}, [4]))["action"]
+    torch.testing.assert_close(a, b)
+    assert cfg.task == "Reach" and np.isfinite(a.numpy()).all()

@@ -1,0 +1,148 @@
+"""Episode log: every training episode of a run, the "prior rollouts" dataset.
+
+Layout of a run folder::
+
+    <run_dir>/episodes/index.jsonl          one JSON line per episode (metadata)
+    <run_dir>/episodes/ep_000123/           the episode as a memory-mapped TensorDict
+
+Schema of an episode TensorDict (batch size ``[T]``, one row per transition t -> t+1):
+
+=============================  ===============================================================
+``observation``                state vector at t (``[T, D]``); pixel modes add
+                               ``pixels_scene`` / ``pixels_wrist`` (``[T, 3, H, W]``)
+``action``                     the EXECUTED action (``[T, 7]``)
+``policy_action``              what the learner's policy proposed (``[T, 7]``)
+``intervener``                 0 policy, 1 agentic recovery, 2 human (``[T, 1]``)
+``("next", "observation")``    state at t+1 (and the next pixels)
+``("next", "reward")``         sparse reward (``[T, 1]``)
+``("next", "done"/"terminated"/"truncated")``
+``("next", "success")``        success at t+1 (``[T, 1]`` bool)
+``("next", "progress")``       privileged progress at t+1 (``[T, 1]``)
+=============================  ===============================================================
+
+Metadata (``index.jsonl`` and each episode's ``episode.json``): ``episode`` (id), ``seed`` (the
+reset seed), ``task``, ``instruction``, ``obs_mode``, ``length``, ``success``, ``return``,
+``human_steps``, ``agent_steps``, ``env_step`` (training env steps at the episode's end).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Iterator, Sequence
+
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+
+__all__ = ["EPISODE_KEYS", "select_transition_keys", "EpisodeLog", "load_episodes"]
+
+EPISODE_KEYS: tuple[NestedKey, ...] = (
+    "action",
+    "policy_action",
+    "intervener",
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+    ("next", "truncated"),
+    ("next", "success"),
+    ("next", "progress"),
+)
+
+
+def select_transition_keys(data: TensorDictBase, obs_keys: Sequence[NestedKey]) -> TensorDictBase:
+    """The stored fields of transitions: observations at t and t+1 plus :data:`EPISODE_KEYS`."""
+    keys = [*obs_keys, *(("next", k) for k in obs_keys), *EPISODE_KEYS]
+    present = set(data.keys(True, True))
+    missing = [k for k in keys if (k if isinstance(k, str) else tuple(k)) not in present]
+    if missing:
+        raise KeyError(f"transitions are missing keys {missing}")
+    return data.select(*keys)
+
+
+class EpisodeLog:
+    """Appends episodes to ``<run_dir>/episodes`` and keeps ``index.jsonl`` in sync.
+
+    Args:
+        run_dir: the run folder.
+        obs_keys: observation keys to store.
+
+    Examples:
+        >>> import tempfile
+        >>> d = tempfile.mkdtemp()
+        >>> log = EpisodeLog(d, obs_keys=["observation"])
+        >>> T = 3
+        >>> ep = TensorDict({"observation": torch.zeros(T, 2), "action": torch.zeros(T, 7),
+        ...     "policy_action": torch.zeros(T, 7), "intervener": torch.zeros(T, 1, dtype=torch.long),
+        ...     "next": {"observation": torch.ones(T, 2), "reward": torch.zeros(T, 1),
+        ...              "done": torch.zeros(T, 1, dtype=torch.bool), "terminated": torch.zeros(T, 1, dtype=torch.bool),
+        ...              "truncated": torch.zeros(T, 1, dtype=torch.bool), "success": torch.zeros(T, 1, dtype=torch.bool),
+        ...              "progress": torch.zeros(T, 1)}}, [T])
+        >>> log.append(ep, {"episode": 0, "seed": 1, "task": "Reach"})
+        >>> [e.batch_size for e in load_episodes(d)]
+        [torch.Size([3])]
+    """
+
+    def __init__(self, run_dir: str, obs_keys: Sequence[NestedKey] = ("observation",)):
+        self.dir = os.path.join(run_dir, "episodes")
+        os.makedirs(self.dir, exist_ok=True)
+        self.obs_keys = list(obs_keys)
+        self.index_path = os.path.join(self.dir, "index.jsonl")
+
+    def append(self, episode: TensorDictBase, meta: dict) -> None:
+        """Write one episode (``[T]`` transitions) and its metadata."""
+        ep_id = int(meta["episode"])
+        path = os.path.join(self.dir, f"ep_{ep_id:06d}")
+        data = select_transition_keys(episode, self.obs_keys).contiguous()
+        tmp = path + ".tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        data.memmap(tmp)
+        meta = {**meta, "length": int(data.shape[0])}
+        with open(os.path.join(tmp, "episode.json"), "w") as f:
+            json.dump(meta, f)
+        shutil.rmtree(path, ignore_errors=True)
+        os.replace(tmp, path)
+        with open(self.index_path, "a") as f:
+            f.write(json.dumps(meta) + "\n")
+
+    def truncate(self, num_episodes: int) -> None:
+        """Drop episodes with id >= ``num_episodes`` (used when a run resumes)."""
+        kept = [m for m in self.index() if int(m["episode"]) < num_episodes]
+        for name in os.listdir(self.dir):
+            if name.startswith("ep_") and int(name[3:9]) >= num_episodes:
+                shutil.rmtree(os.path.join(self.dir, name), ignore_errors=True)
+        tmp = self.index_path + ".tmp"
+        with open(tmp, "w") as f:
+            for m in kept:
+                f.write(json.dumps(m) + "\n")
+        os.replace(tmp, self.index_path)
+
+    def index(self) -> list[dict]:
+        if not os.path.exists(self.index_path):
+            return []
+        with open(self.index_path) as f:
+            return [json.loads(line) for line in f if line.strip()]
+
+
+def _iter_episode_dirs(run_dir: str) -> Iterator[str]:
+    d = os.path.join(run_dir, "episodes")
+    if not os.path.isdir(d):
+        raise FileNotFoundError(f"no episode log in {run_dir!r} (missing {d})")
+    for name in sorted(os.listdir(d)):
+        if name.startswith("ep_") and not name.endswith(".tmp"):
+            yield os.path.join(d, name)
+
+
+def load_episodes(run_dir: str, *, with_meta: bool = False):
+    """Load a run's episode log as a list of TensorDicts (``[T]`` each).
+
+    Args:
+        run_dir: the run folder.
+        with_meta: also return the per-episode metadata dicts.
+    """
+    eps, metas = [], []
+    for path in _iter_episode_dirs(run_dir):
+        eps.append(TensorDict.load_memmap(path))
+        with open(os.path.join(path, "episode.json")) as f:
+            metas.append(json.load(f))
+    return (eps, metas) if with_meta else eps

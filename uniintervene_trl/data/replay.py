@@ -1,0 +1,212 @@
+"""Intervention-tagged replay: a demo buffer and an online buffer, HIL-SERL routing.
+
+Every stored transition carries ``action`` (the EXECUTED action, what SAC trains on),
+``policy_action`` (what the learner's policy proposed) and ``intervener`` (0 policy,
+1 agentic recovery, 2 human) at the root, next to the usual TorchRL keys.
+:func:`tag_transitions` puts collected env data (whose tags live under ``"next"``, as read
+from the env info) into that form.
+
+:class:`InterventionReplayBuffer` follows HIL-SERL (``train_rlpd.py``): every online
+transition goes to the online buffer and human-takeover transitions also go to the demo
+buffer, which is pre-filled with the demonstrations. Batches are drawn
+``demo_fraction`` from the demo buffer and the rest from the online buffer (RLPD 50/50 by
+default), through :class:`torchrl.data.OfflineToOnlineReplayBuffer`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from typing import Literal
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers import OfflineToOnlineReplayBuffer
+
+__all__ = ["POLICY", "AGENT", "HUMAN", "tag_transitions", "InterventionReplayBuffer"]
+
+POLICY, AGENT, HUMAN = 0, 1, 2
+
+
+def tag_transitions(
+    data: TensorDictBase,
+    *,
+    executed_key: NestedKey = ("next", "executed_action"),
+    policy_action_key: NestedKey = ("next", "policy_action"),
+    intervener_key: NestedKey = ("next", "intervener"),
+) -> TensorDictBase:
+    """Write the per-transition tags at the root: ``action`` = executed action, etc.
+
+    The env reports, for the transition t -> t+1, the executed action, the policy's action
+    and who acted under ``"next"`` (they are read from the info of that step). This sets
+    ``data["action"]``, ``data["policy_action"]`` and ``data["intervener"]`` from them, in
+    place, and returns ``data``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> td = TensorDict({"action": torch.zeros(2, 7), "next": {
+        ...     "executed_action": torch.ones(2, 7), "policy_action": torch.zeros(2, 7),
+        ...     "intervener": torch.tensor([[0], [2]])}}, [2])
+        >>> tag_transitions(td)["action"][:, 0].tolist(), td["intervener"].squeeze(-1).tolist()
+        ([1.0, 1.0], [0, 2])
+    """
+    keys = data.keys(True, True)
+    if executed_key in keys:
+        data.set("action", data.get(executed_key).to(data.get("action").dtype))
+    if policy_action_key in keys:
+        data.set("policy_action", data.get(policy_action_key))
+    elif "policy_action" not in keys:
+        data.set("policy_action", data.get("action").clone())
+    if intervener_key in keys:
+        data.set("intervener", data.get(intervener_key).to(torch.int64))
+    elif "intervener" not in keys:
+        data.set("intervener", torch.zeros(*data.shape, 1, dtype=torch.int64))
+    return data
+
+
+def _storage(kind: str, capacity: int, scratch_dir: str | None):
+    if kind == "memory":
+        return LazyTensorStorage(capacity)
+    if kind == "disk":
+        return LazyMemmapStorage(capacity, scratch_dir=scratch_dir)
+    raise ValueError(f"storage must be 'memory' or 'disk', got {kind!r}")
+
+
+class InterventionReplayBuffer:
+    """Demo + online replay with HIL-SERL routing of human takeovers and mixed sampling.
+
+    Args:
+        capacity: capacity of each of the two buffers (transitions).
+        batch_size: default sample size.
+        demo_fraction: fraction of each batch drawn from the demo buffer (HIL-SERL: 0.5).
+            0 or 1 sample from one buffer only.
+        storage: ``"memory"`` (``LazyTensorStorage``) or ``"disk"``
+            (``LazyMemmapStorage`` under ``scratch_dir``).
+        scratch_dir: folder of the disk storage (``<scratch_dir>/demo``, ``/online``).
+        route_to_demo: interveners whose transitions are also added to the demo buffer
+            (HIL-SERL: human takeovers only).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> rb = InterventionReplayBuffer(capacity=100, batch_size=8)
+        >>> demo = TensorDict({"observation": torch.zeros(10, 3), "intervener": torch.full((10, 1), 2)}, [10])
+        >>> rb.add_demos(demo)
+        >>> online = TensorDict({"observation": torch.ones(10, 3),
+        ...                      "intervener": torch.tensor([0] * 8 + [2] * 2)[:, None]}, [10])
+        >>> rb.extend(online)
+        >>> len(rb.demo), len(rb.online)
+        (12, 10)
+        >>> rb.demo[10:12]["observation"][:, 0].tolist()  # the two human steps, routed
+        [1.0, 1.0]
+        >>> rb.sample().shape  # 4 from the demo buffer, then 4 online
+        torch.Size([8])
+    """
+
+    def __init__(
+        self,
+        capacity: int = 200_000,
+        batch_size: int = 256,
+        demo_fraction: float = 0.5,
+        storage: Literal["memory", "disk"] = "memory",
+        scratch_dir: str | None = None,
+        route_to_demo: tuple[int, ...] = (HUMAN,),
+        intervener_key: NestedKey = "intervener",
+    ):
+        if not 0.0 <= demo_fraction <= 1.0:
+            raise ValueError(f"demo_fraction must be in [0, 1], got {demo_fraction}")
+        if capacity < 1 or batch_size < 1:
+            raise ValueError("capacity and batch_size must be >= 1")
+        if storage == "disk" and scratch_dir is None:
+            scratch_dir = tempfile.mkdtemp(prefix="uniintervene_rb_")
+        self.capacity, self.batch_size, self.storage_kind = capacity, batch_size, storage
+        self.scratch_dir = scratch_dir
+        self.demo_fraction = float(demo_fraction)
+        self.route_to_demo = tuple(route_to_demo)
+        self.intervener_key = intervener_key
+        sub = (lambda name: os.path.join(scratch_dir, name)) if scratch_dir else (lambda name: None)
+        self.demo = ReplayBuffer(storage=_storage(storage, capacity, sub("demo")))
+        self.online = ReplayBuffer(storage=_storage(storage, capacity, sub("online")))
+        self._mixer = None
+        if 0.0 < self.demo_fraction < 1.0:
+            self._mixer = OfflineToOnlineReplayBuffer(
+                self.demo, online_storage=self.online.storage, offline_fraction=self.demo_fraction,
+                batch_size=batch_size,
+            )
+            self._mixer._online_buffer = self.online  # one online buffer, shared
+
+    def __len__(self) -> int:
+        return len(self.demo) + len(self.online)
+
+    def add_demos(self, data: TensorDictBase) -> None:
+        """Add demonstration transitions to the demo buffer."""
+        data = data.reshape(-1)
+        if data.numel():
+            self.demo.extend(data)
+
+    def extend(self, data: TensorDictBase) -> None:
+        """Add online transitions; those of ``route_to_demo`` interveners also go to the demo buffer."""
+        data = data.reshape(-1)
+        if not data.numel():
+            return
+        if self.intervener_key not in data.keys(True, True):
+            raise KeyError(
+                f"online transitions need an {self.intervener_key!r} tag (see tag_transitions)"
+            )
+        self.online.extend(data)
+        tag = data.get(self.intervener_key).reshape(data.shape[0], -1)[:, 0]
+        route = torch.zeros_like(tag, dtype=torch.bool)
+        for who in self.route_to_demo:
+            route |= tag == who
+        if route.any():
+            self.demo.extend(data[route])
+
+    def sample(self, batch_size: int | None = None) -> TensorDictBase:
+        """A batch: ``demo_fraction`` from the demo buffer (first), the rest online."""
+        n = batch_size or self.batch_size
+        if len(self.demo) == 0 and len(self.online) == 0:
+            raise RuntimeError("cannot sample from an empty InterventionReplayBuffer")
+        if self._mixer is not None and len(self.demo) and len(self.online):
+            return self._mixer.sample(n)
+        if (self.demo_fraction > 0 and len(self.demo)) or len(self.online) == 0:
+            return self.demo.sample(n)
+        return self.online.sample(n)
+
+    # ------------------------------------------------------------------ persistence
+    def dumps(self, path: str) -> None:
+        """Write both buffers (memmap + metadata) to ``path`` atomically."""
+        parent = os.path.dirname(os.path.abspath(path))
+        os.makedirs(parent, exist_ok=True)
+        tmp = tempfile.mkdtemp(prefix=".rb_tmp_", dir=parent)
+        try:
+            for name, rb in (("demo", self.demo), ("online", self.online)):
+                if len(rb):
+                    rb.dumps(os.path.join(tmp, name))
+            meta = {"demo": len(self.demo), "online": len(self.online), "capacity": self.capacity,
+                    "demo_fraction": self.demo_fraction, "route_to_demo": list(self.route_to_demo)}
+            with open(os.path.join(tmp, "meta.json"), "w") as f:
+                json.dump(meta, f)
+            old = path + ".old"
+            if os.path.exists(path):
+                os.replace(path, old)
+            os.replace(tmp, path)
+            if os.path.exists(old):
+                shutil.rmtree(old)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+    def loads(self, path: str) -> None:
+        """Restore both buffers from :meth:`dumps` output."""
+        meta_path = os.path.join(path, "meta.json")
+        if not os.path.isfile(meta_path):
+            raise FileNotFoundError(f"no replay buffer at {path!r} (missing meta.json)")
+        with open(meta_path) as f:
+            meta = json.load(f)
+        for name, rb in (("demo", self.demo), ("online", self.online)):
+            if meta[name]:
+                rb.loads(os.path.join(path, name))
+            if len(rb) != meta[name]:
+                raise RuntimeError(f"replay buffer {name!r} at {path!r} has {len(rb)} items, expected {meta[name]}")

@@ -1,0 +1,90 @@
+"""Protocol metrics: success rate (SR) and human intervention rate (IR) as in the paper.
+
+* SR: percentage of successful episodes over 20 evaluation episodes after training
+  (deterministic policy, no interventions).
+* IR: total human intervention steps / total robot interaction steps, over the three
+  training runs (seeds) of a task: a ratio of sums, not a mean of per-run ratios.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["PAPER_TABLE1", "intervention_rate", "aggregate_runs", "load_results", "format_table1"]
+
+#: Table 1 of the paper: method -> task -> (SR %, IR % or None)
+PAPER_TABLE1: dict[str, dict[str, tuple[float, float | None]]] = {
+    "bc": {"PickEggplant": (95, None), "TubeInsertion": (30, None), "RAMInsertion": (10, None),
+           "WipeWhiteboard": (65, None), "FoldTowel": (70, None)},
+    "hil_serl": {"PickEggplant": (90, 28.7), "TubeInsertion": (60, 30.2), "RAMInsertion": (85, 32.3),
+                 "WipeWhiteboard": (85, 30.5), "FoldTowel": (85, 49.8)},
+    "fa_rl": {"PickEggplant": (85, 20.4), "TubeInsertion": (60, 22.1), "RAMInsertion": (75, 27.9),
+              "WipeWhiteboard": (80, 21.9), "FoldTowel": (85, 30.9)},
+    "uniintervene": {"PickEggplant": (95, 10.0), "TubeInsertion": (70, 15.8), "RAMInsertion": (95, 12.1),
+                     "WipeWhiteboard": (90, 10.9), "FoldTowel": (90, 24.1)},
+}
+METHOD_NAMES = {"bc": "BC (pi0.5-SFT row)", "hil_serl": "HIL-SERL", "fa_rl": "HIL-SERL + FA-RL",
+                "uniintervene": "HIL-SERL + UniIntervene"}
+TASK_ORDER = ("PickEggplant", "TubeInsertion", "RAMInsertion", "WipeWhiteboard", "FoldTowel")
+
+
+def intervention_rate(human_steps: Sequence[int], total_steps: Sequence[int]) -> float:
+    """IR over several runs: ``sum(human) / sum(total)``.
+
+    Examples:
+        >>> intervention_rate([10, 30], [100, 100])
+        0.2
+    """
+    total = float(np.sum(total_steps))
+    if total <= 0:
+        raise ValueError("IR needs at least one interaction step")
+    return float(np.sum(human_steps)) / total
+
+
+def load_results(root: str, method: str, task: str) -> list[dict]:
+    """``results.json`` of every seed of ``<root>/<method>/<task>/seed_*``."""
+    out = []
+    for path in sorted(glob.glob(os.path.join(root, method, task, "seed_*", "results.json"))):
+        with open(path) as f:
+            out.append(json.load(f))
+    return out
+
+
+def aggregate_runs(results: list[dict]) -> dict:
+    """SR (mean over seeds of the final evaluation SR) and IR (ratio of sums) of one task."""
+    if not results:
+        return {}
+    sr = float(np.mean([r["final_eval"]["success_rate"] for r in results]))
+    out = {"sr": sr, "seeds": len(results)}
+    if all(r.get("human_steps") is not None for r in results):
+        out["ir"] = intervention_rate([r["human_steps"] for r in results], [r["env_steps"] for r in results])
+        out["env_steps"] = int(np.mean([r["env_steps"] for r in results]))
+    return out
+
+
+def format_table1(root: str, methods: Sequence[str] = ("bc", "hil_serl", "fa_rl", "uniintervene")) -> str:
+    """Markdown Table 1 (SR / IR per task and average), ours beside the paper's numbers."""
+    head = "| Method | " + " | ".join(f"{t} SR (ours / paper) | {t} IR" for t in TASK_ORDER) + " | Avg SR | Avg IR |"
+    lines = [head, "|" + "---|" * (2 * len(TASK_ORDER) + 3)]
+    for m in methods:
+        cells, srs, irs = [], [], []
+        for t in TASK_ORDER:
+            agg = aggregate_runs(load_results(root, m, t))
+            p_sr, p_ir = PAPER_TABLE1.get(m, {}).get(t, (None, None))
+            sr = f"{100 * agg['sr']:.0f}" if agg else "--"
+            ir = f"{100 * agg['ir']:.1f}" if agg.get("ir") is not None else "--"
+            cells.append(f"{sr} / {p_sr if p_sr is not None else '--'}")
+            cells.append(f"{ir} / {p_ir if p_ir is not None else '--'}")
+            if agg:
+                srs.append(agg["sr"])
+                if agg.get("ir") is not None:
+                    irs.append(agg["ir"])
+        avg_sr = f"{100 * np.mean(srs):.0f}" if srs else "--"
+        avg_ir = f"{100 * np.mean(irs):.1f}" if irs else "--"
+        lines.append(f"| {METHOD_NAMES.get(m, m)} | " + " | ".join(cells) + f" | {avg_sr} | {avg_ir} |")
+    return "\n".join(lines)

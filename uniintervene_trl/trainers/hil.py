@@ -1,0 +1,490 @@
+"""HIL-SERL training loop on TorchRL: collector, intervention-tagged replay, SAC, eval, checkpoints.
+
+:class:`HILTrainer` is what ``recipes/train_hil.py`` runs and what a user can drive from
+their own loop (``trainer.train()``, or ``trainer.collect_episode()`` +
+``trainer.learn(n)`` + ``trainer.evaluate()``).
+
+Collection uses a TorchRL :class:`~torchrl.collectors.Collector` that yields one complete
+episode at a time (``trajs_per_batch=1``); the learner then runs ``utd * episode_length``
+HIL-SERL learner steps. Episode ``k`` is reset with a seed derived from (run seed, k)
+(:class:`~ur7e_envs.wrappers.EpisodeSeeding`), and checkpoints are taken between episodes,
+so a run resumed from a checkpoint reproduces the uninterrupted run exactly (same RNG
+streams, same buffers, same episodes).
+
+Per episode the trainer logs return, success, length, human steps, agentic steps and the
+running intervention rate (IR = human steps / all steps), and writes the episode to the run's
+episode log (the prior-rollouts dataset, :mod:`uniintervene_trl.data.episodes`).
+
+Methods are a registry (:data:`METHODS`): ``hil_serl`` (simulated human takeovers, routed
+to the demo buffer) and ``rlpd`` (demos + online RL, no human). Later methods register
+extra env transforms (e.g. the agentic intervention) the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import random
+import shutil
+import tempfile
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.record.loggers import get_logger
+from tqdm.auto import tqdm
+
+from ..data.episodes import EpisodeLog, select_transition_keys
+from ..data.replay import AGENT, HUMAN, InterventionReplayBuffer, tag_transitions
+from ..envs import make_env
+from ..modules.sac import make_sac_modules, obs_keys_for
+from ..objectives.sac import SACConfig, SACLearner
+
+__all__ = ["HILConfig", "MethodSpec", "METHODS", "register_method", "HILTrainer", "evaluate_policy",
+           "CheckpointError", "load_actor"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class MethodSpec:
+    """How a training method configures the env and the buffer.
+
+    Args:
+        operator: whether the simulated human takes over.
+        route_to_demo: interveners whose transitions also go to the demo buffer.
+        transforms: ``(trainer) -> list of extra env transforms`` (e.g. agentic intervention).
+    """
+
+    operator: bool = True
+    route_to_demo: tuple[int, ...] = (HUMAN,)
+    transforms: Callable[[Any], list] | None = None
+
+
+METHODS: dict[str, MethodSpec] = {
+    "hil_serl": MethodSpec(operator=True, route_to_demo=(HUMAN,)),
+    "rlpd": MethodSpec(operator=False, route_to_demo=()),
+}
+
+
+def register_method(name: str, spec: MethodSpec) -> None:
+    """Add a training method (later issues: FA-RL, UniIntervene and their ablations)."""
+    METHODS[name] = spec
+
+
+@dataclass
+class HILConfig:
+    """Configuration of a HIL training run.
+
+    Args:
+        task: task name.
+        method: key of :data:`METHODS`.
+        obs_mode: observation mode.
+        seed: run seed.
+        total_steps: env steps of training.
+        training_starts: env steps before the first update (HIL-SERL: 100).
+        utd: learner steps per env step.
+        buffer_capacity: capacity of each replay buffer.
+        demo_fraction: share of each batch from the demo buffer (HIL-SERL 0.5).
+        storage: ``"memory"`` or ``"disk"`` replay storage.
+        demo_path: folder of demonstrations (``recipes/collect_demos.py``), or ``None``.
+        eval_every: env steps between evaluations (0: only at the end).
+        eval_episodes: episodes per evaluation.
+        checkpoint_every: env steps between checkpoints (0: only at the end).
+        log_every_episode: write per-episode scalars to the logger.
+        logger: ``"csv"``, ``"tensorboard"`` or ``"wandb"``.
+        image_size: camera resolution (pixel modes).
+        hidden: widths of the actor/critic heads.
+        sac: SAC hyper-parameters.
+        operator: ``OperatorConfig`` field overrides (dict).
+        num_threads: torch threads (1 is fastest for these small networks).
+        progress_bar: show a tqdm bar.
+    """
+
+    task: str = "PickEggplant"
+    method: str = "hil_serl"
+    obs_mode: str = "state"
+    seed: int = 0
+    total_steps: int = 30_000
+    training_starts: int = 100
+    utd: float = 1.0
+    buffer_capacity: int = 200_000
+    demo_fraction: float = 0.5
+    storage: str = "memory"
+    demo_path: str | None = None
+    eval_every: int = 0
+    eval_episodes: int = 20
+    checkpoint_every: int = 5_000
+    log_every_episode: bool = True
+    logger: str = "csv"
+    image_size: int = 128
+    hidden: tuple[int, ...] = (256, 256)
+    sac: SACConfig = field(default_factory=SACConfig)
+    operator: dict = field(default_factory=dict)
+    num_threads: int = 1
+    progress_bar: bool = True
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> HILConfig:
+        d = dict(d)
+        d["sac"] = SACConfig(**d.get("sac", {}))
+        d["hidden"] = tuple(d.get("hidden", (256, 256)))
+        return cls(**d)
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, incomplete or corrupt."""
+
+
+def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 20, seed_offset: int = 10_000,
+                    image_size: int = 128, deterministic: bool = True) -> dict[str, float]:
+    """Success rate of a policy over ``episodes`` held-out seeds, without any takeover.
+
+    Seeds ``seed_offset + i`` are never used for training (training seeds are hashed from the
+    run seed and episode index). The actor acts deterministically (its mode) by default.
+    """
+    env = make_env(task, obs_mode, image_size=image_size, operator=False)
+    successes, lengths = [], []
+    exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    try:
+        for i in range(episodes):
+            env.set_seed(seed_offset + i)
+            with torch.no_grad(), set_exploration_type(exploration):
+                td = env.rollout(10_000, actor, break_when_any_done=True)
+            successes.append(bool(td["next", "success"].any()))
+            lengths.append(td.shape[-1])
+    finally:
+        env.close()
+    return {"success_rate": float(np.mean(successes)), "mean_length": float(np.mean(lengths)),
+            "episodes": episodes}
+
+
+def _atomic_dir_replace(tmp: str, final: str) -> None:
+    old = final + ".old"
+    if os.path.exists(old):
+        shutil.rmtree(old)
+    if os.path.exists(final):
+        os.replace(final, old)
+    os.replace(tmp, final)
+    if os.path.exists(old):
+        shutil.rmtree(old)
+
+
+class HILTrainer:
+    """Composable HIL-SERL trainer.
+
+    Args:
+        config: the run configuration.
+        run_dir: output folder (config, logs, episodes, checkpoints, results).
+        resume: continue the run found in ``run_dir`` from its latest checkpoint.
+
+    Examples:
+        >>> import tempfile
+        >>> cfg = HILConfig(task="Reach", total_steps=60, training_starts=20, checkpoint_every=0,
+        ...                 progress_bar=False, hidden=(32, 32), sac=SACConfig(batch_size=16))
+        >>> trainer = HILTrainer(cfg, tempfile.mkdtemp())
+        >>> summary = trainer.train()
+        >>> summary["env_steps"] >= 60
+        True
+    """
+
+    def __init__(self, config: HILConfig, run_dir: str, resume: bool = False):
+        if config.method not in METHODS:
+            raise ValueError(f"unknown method {config.method!r}; known: {', '.join(METHODS)}")
+        self.config = cfg = config
+        self.method = METHODS[cfg.method]
+        self.run_dir = run_dir
+        os.makedirs(run_dir, exist_ok=True)
+        torch.set_num_threads(cfg.num_threads)
+        self.obs_keys = obs_keys_for(cfg.obs_mode)
+        self.ckpt_dir = os.path.join(run_dir, "checkpoints", "latest")
+        state = self._read_checkpoint() if resume else None
+        if not resume:
+            torch.manual_seed(cfg.seed)
+            np.random.seed(cfg.seed)
+            random.seed(cfg.seed)
+        # counters
+        self.env_steps = 0
+        self.episodes = 0
+        self.human_steps = 0
+        self.agent_steps = 0
+        self.history: list[dict] = []
+        self.evals: list[dict] = []
+        # env (used for specs) and networks
+        probe = make_env(cfg.task, cfg.obs_mode, image_size=cfg.image_size)
+        self.action_spec = probe.action_spec
+        self.state_dim = probe.observation_spec["observation"].shape[-1]
+        probe.close()
+        self.actor, critic = make_sac_modules(self.action_spec, self.state_dim, cfg.obs_mode, hidden=cfg.hidden,
+                                              image_size=cfg.image_size)
+        pixel_keys = tuple(k for k in self.obs_keys if k.startswith("pixels"))
+        self.learner = SACLearner(self.actor, critic, cfg.sac, pixel_keys=pixel_keys)
+        self.buffer = InterventionReplayBuffer(
+            capacity=cfg.buffer_capacity, batch_size=cfg.sac.batch_size, demo_fraction=cfg.demo_fraction,
+            storage=cfg.storage, scratch_dir=os.path.join(run_dir, "replay") if cfg.storage == "disk" else None,
+            route_to_demo=self.method.route_to_demo,
+        )
+        self.episode_log = EpisodeLog(run_dir, self.obs_keys)
+        if state is not None:
+            self._restore(state)
+        else:
+            if cfg.demo_path:
+                self.buffer.add_demos(load_demos(cfg.demo_path, self.obs_keys))
+            with open(os.path.join(run_dir, "config.json"), "w") as f:
+                json.dump(cfg.to_dict(), f, indent=2)
+        self.logger = get_logger(cfg.logger, logger_name=run_dir, experiment_name="logs")
+        self._collector: Collector | None = None
+        # restored once the collector exists: nothing drawn while building it may shift the streams
+        self._pending_rng = state["rng"] if state is not None else None
+
+    # ---------------------------------------------------------------- collection
+    def _make_train_env(self):
+        from ur7e_envs.operator import OperatorConfig
+
+        op = OperatorConfig(**self.config.operator) if self.method.operator else False
+        extra = self.method.transforms(self) if self.method.transforms else []
+        return make_env(self.config.task, self.config.obs_mode, image_size=self.config.image_size, operator=op,
+                        episode_seeding=(self.config.seed, self.episodes), transforms=extra)
+
+    @property
+    def collector(self) -> Collector:
+        if self._collector is None:
+            rng = _get_rng()
+            self._collector = Collector(self._make_train_env(), self.actor, frames_per_batch=1, total_frames=-1,
+                                        trajs_per_batch=1, traj_format="cat")
+            self._iter = iter(self._collector)
+            self._set_rng(self._pending_rng if self._pending_rng is not None else rng)
+            self._pending_rng = None
+        return self._collector
+
+    def collect_episode(self) -> TensorDictBase:
+        """Run one training episode; store it in the buffer and the episode log; return it."""
+        _ = self.collector
+        batch = next(self._iter).reshape(-1)
+        batch = tag_transitions(batch)
+        episode = select_transition_keys(batch, self.obs_keys)
+        self.buffer.extend(episode)
+        n = episode.shape[0]
+        who = episode["intervener"].reshape(-1)
+        human, agent = int((who == HUMAN).sum()), int((who == AGENT).sum())
+        success = bool(episode["next", "success"].any())
+        ret = float(episode["next", "reward"].sum())
+        self.env_steps += n
+        self.human_steps += human
+        self.agent_steps += agent
+        meta = {"episode": self.episodes, "task": self.config.task, "obs_mode": self.config.obs_mode,
+                "instruction": _instruction(self.config.task), "success": success, "return": ret,
+                "human_steps": human, "agent_steps": agent, "env_step": self.env_steps,
+                "seed": _episode_seed(self.config.seed, self.episodes)}
+        self.episode_log.append(episode, meta)
+        row = {"episode": self.episodes, "env_step": self.env_steps, "return": ret, "success": float(success),
+               "length": n, "human_steps": human, "agent_steps": agent,
+               "running_ir": self.human_steps / max(self.env_steps, 1)}
+        self.history.append(row)
+        if self.config.log_every_episode:
+            self.logger.log_metrics({f"train/{k}": v for k, v in row.items() if k != "episode"}, step=self.env_steps)
+        self.episodes += 1
+        return episode
+
+    # ------------------------------------------------------------------ learning
+    def learn(self, num_updates: int) -> dict[str, float]:
+        """Run learner steps (no-op before ``training_starts`` env steps)."""
+        metrics: dict[str, float] = {}
+        if self.env_steps < self.config.training_starts or len(self.buffer) == 0:
+            return metrics
+        for _ in range(num_updates):
+            metrics = self.learner.update(self.buffer.sample)
+        return metrics
+
+    def evaluate(self, episodes: int | None = None) -> dict[str, float]:
+        """SR of the deterministic actor on held-out seeds, no takeovers."""
+        res = evaluate_policy(self.actor, self.config.task, self.config.obs_mode,
+                              episodes or self.config.eval_episodes, image_size=self.config.image_size)
+        res["env_step"] = self.env_steps
+        self.evals.append(res)
+        self.logger.log_metrics({"eval/success_rate": res["success_rate"]}, step=self.env_steps)
+        return res
+
+    def train(self) -> dict:
+        """Train to ``total_steps`` env steps; checkpoint, evaluate, return the summary."""
+        cfg = self.config
+        bar = tqdm(total=cfg.total_steps, initial=min(self.env_steps, cfg.total_steps), disable=not cfg.progress_bar,
+                   desc=f"{cfg.method}:{cfg.task}")
+        next_ckpt = _next_multiple(self.env_steps, cfg.checkpoint_every)
+        next_eval = _next_multiple(self.env_steps, cfg.eval_every)
+        try:
+            while self.env_steps < cfg.total_steps:
+                ep = self.collect_episode()
+                metrics = self.learn(int(round(cfg.utd * ep.shape[0])))
+                if metrics:
+                    self.logger.log_metrics({f"loss/{k}": v for k, v in metrics.items()}, step=self.env_steps)
+                bar.update(min(ep.shape[0], cfg.total_steps - bar.n))
+                bar.set_postfix(ir=f"{self.human_steps / max(self.env_steps, 1):.2f}",
+                                sr=f"{np.mean([h['success'] for h in self.history[-20:]]):.2f}")
+                if cfg.eval_every and self.env_steps >= next_eval and self.env_steps < cfg.total_steps:
+                    self.evaluate()
+                    next_eval = _next_multiple(self.env_steps, cfg.eval_every)
+                if cfg.checkpoint_every and self.env_steps >= next_ckpt:
+                    self.save_checkpoint()
+                    next_ckpt = _next_multiple(self.env_steps, cfg.checkpoint_every)
+        finally:
+            bar.close()
+            self.close()
+        self.save_checkpoint()
+        final = self.evaluate()
+        summary = self.summary(final)
+        with open(os.path.join(self.run_dir, "results.json"), "w") as f:
+            json.dump(summary, f, indent=2)
+        return summary
+
+    def summary(self, final_eval: dict | None = None) -> dict:
+        n = len(self.history)
+        thirds = [self.history[i * n // 3:(i + 1) * n // 3] for i in range(3)] if n >= 3 else [self.history] * 3
+        ir = [sum(h["human_steps"] for h in t) / max(sum(h["length"] for h in t), 1) for t in thirds]
+        return {"task": self.config.task, "method": self.config.method, "seed": self.config.seed,
+                "env_steps": self.env_steps, "episodes": self.episodes, "human_steps": self.human_steps,
+                "agent_steps": self.agent_steps, "ir": self.human_steps / max(self.env_steps, 1),
+                "ir_thirds": ir, "train_success": float(np.mean([h["success"] for h in self.history])) if n else 0.0,
+                "final_eval": final_eval, "evals": self.evals}
+
+    def close(self) -> None:
+        if self._collector is not None:
+            self._collector.shutdown()
+            self._collector = None
+
+    # --------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        return {
+            "learner": self.learner.state_dict(),
+            "optim": {k: o.state_dict() for k, o in self.learner.optimizers().items()},
+            "counters": {"env_steps": self.env_steps, "episodes": self.episodes, "human_steps": self.human_steps,
+                         "agent_steps": self.agent_steps, "num_updates": self.learner.num_updates},
+            "history": json.dumps(self.history),
+            "evals": json.dumps(self.evals),
+            "rng": _get_rng(),
+        }
+
+    def save_checkpoint(self) -> str:
+        """Write model, optimizers, buffers, RNG and counters atomically to ``checkpoints/latest``."""
+        parent = os.path.dirname(self.ckpt_dir)
+        os.makedirs(parent, exist_ok=True)
+        tmp = tempfile.mkdtemp(prefix=".ckpt_tmp_", dir=parent)
+        try:
+            torch.save(self.state_dict(), os.path.join(tmp, "state.pt"))
+            self.buffer.dumps(os.path.join(tmp, "buffer"))
+            with open(os.path.join(tmp, "config.json"), "w") as f:
+                json.dump(self.config.to_dict(), f)
+            with open(os.path.join(tmp, "COMPLETE"), "w") as f:
+                f.write(str(self.env_steps))
+            _atomic_dir_replace(tmp, self.ckpt_dir)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return self.ckpt_dir
+
+    def _read_checkpoint(self) -> dict:
+        path = os.path.join(self.ckpt_dir, "state.pt")
+        if not os.path.isfile(os.path.join(self.ckpt_dir, "COMPLETE")) or not os.path.isfile(path):
+            raise CheckpointError(f"no complete checkpoint in {self.ckpt_dir!r}; nothing to resume")
+        try:
+            return torch.load(path, weights_only=True)
+        except Exception as e:  # noqa: BLE001 - any unpickling failure means a corrupt file
+            raise CheckpointError(f"checkpoint {path!r} is corrupt or unreadable: {e}") from e
+
+    def _restore(self, state: dict) -> None:
+        self.learner.load_state_dict(state["learner"])
+        for k, o in self.learner.optimizers().items():
+            o.load_state_dict(state["optim"][k])
+        c = state["counters"]
+        self.env_steps, self.episodes = int(c["env_steps"]), int(c["episodes"])
+        self.human_steps, self.agent_steps = int(c["human_steps"]), int(c["agent_steps"])
+        self.learner.num_updates = int(c["num_updates"])
+        self.history = json.loads(state["history"])
+        self.evals = json.loads(state["evals"])
+        self.buffer.loads(os.path.join(self.ckpt_dir, "buffer"))
+        self.episode_log.truncate(self.episodes)
+
+    @staticmethod
+    def _set_rng(rng: dict) -> None:
+        torch.set_rng_state(rng["torch"])
+        np_state = rng["numpy"]
+        np.random.set_state(("MT19937", np_state["key"].numpy().astype(np.uint32), int(np_state["pos"]),
+                             int(np_state["has_gauss"]), float(np_state["cached_gaussian"])))
+        random.setstate(_py_state_from(rng["python"]))
+
+
+def load_actor(run_dir: str):
+    """The actor of a run's latest checkpoint, without touching the run folder.
+
+    Raises:
+        CheckpointError: missing, incomplete or corrupt checkpoint (files are left as they are).
+    """
+    cfg_path = os.path.join(run_dir, "config.json")
+    if not os.path.isfile(cfg_path):
+        raise CheckpointError(f"{run_dir!r} is not a run folder (no config.json)")
+    with open(cfg_path) as f:
+        cfg = HILConfig.from_dict(json.load(f))
+    ckpt = os.path.join(run_dir, "checkpoints", "latest")
+    path = os.path.join(ckpt, "state.pt")
+    if not os.path.isfile(os.path.join(ckpt, "COMPLETE")) or not os.path.isfile(path):
+        raise CheckpointError(f"no complete checkpoint in {ckpt!r}")
+    try:
+        state = torch.load(path, weights_only=True)
+    except Exception as e:  # noqa: BLE001
+        raise CheckpointError(f"checkpoint {path!r} is corrupt or unreadable: {e}") from e
+    probe = make_env(cfg.task, cfg.obs_mode, image_size=cfg.image_size)
+    spec, dim = probe.action_spec, probe.observation_spec["observation"].shape[-1]
+    probe.close()
+    actor, critic = make_sac_modules(spec, dim, cfg.obs_mode, hidden=cfg.hidden, image_size=cfg.image_size)
+    learner = SACLearner(actor, critic, cfg.sac)
+    learner.load_state_dict(state["learner"])
+    return actor, cfg
+
+
+def _py_state_from(s: str):
+    v = json.loads(s)
+    return (v[0], tuple(v[1]), v[2])
+
+
+def _get_rng() -> dict:
+    _, key, pos, has_gauss, cached = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {"key": torch.from_numpy(key.astype(np.int64)), "pos": pos, "has_gauss": has_gauss,
+                  "cached_gaussian": cached},
+        "python": json.dumps(random.getstate()),
+    }
+
+
+def _next_multiple(x: int, every: int) -> int:
+    if not every:
+        return 1 << 62
+    return (x // every + 1) * every
+
+
+def _instruction(task: str) -> str:
+    from ..data.demos import task_instruction
+
+    return task_instruction(task)
+
+
+def _episode_seed(run_seed: int, episode: int) -> int:
+    from ur7e_envs.wrappers import episode_seed
+
+    return episode_seed(run_seed, episode)
+
+
+def load_demos(path: str, obs_keys) -> TensorDictBase:
+    """Load a demo dataset written by ``recipes/collect_demos.py`` (all transitions, flat)."""
+    from ..data.demos import load_demo_dataset
+
+    return load_demo_dataset(path, obs_keys)
