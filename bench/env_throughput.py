@@ -23,8 +23,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LP_NUM_THREADS", "0")
 
 import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
 import ur7e_envs  # noqa: E402
 
 TARGETS = {"state": 250.0, "pixels": 100.0, "state+pixels": 100.0}

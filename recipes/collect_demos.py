@@ -15,6 +15,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import ur7e_envs  # noqa: E402
+
 from uniintervene_trl.data import collect_demos  # noqa: E402
 from uniintervene_trl.modules import obs_keys_for  # noqa: E402
 

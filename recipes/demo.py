@@ -16,10 +16,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LP_NUM_THREADS", "0")
 
 import numpy as np  # noqa: E402
+import ur7e_envs  # noqa: E402
 from PIL import Image  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-import ur7e_envs  # noqa: E402
 from uniintervene_trl.viz import EpisodeRecorder  # noqa: E402
 
 

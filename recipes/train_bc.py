@@ -15,8 +15,8 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch  # noqa: E402
-
 import ur7e_envs  # noqa: E402
+
 from uniintervene_trl.data import load_demo_dataset  # noqa: E402
 from uniintervene_trl.envs import make_env  # noqa: E402
 from uniintervene_trl.modules import make_sac_modules, obs_keys_for  # noqa: E402

@@ -16,6 +16,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import ur7e_envs  # noqa: E402
+
 from uniintervene_trl.objectives import SACConfig  # noqa: E402
 from uniintervene_trl.trainers import METHODS, HILConfig, HILTrainer  # noqa: E402
 

@@ -8,11 +8,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
-from torchrl.envs.utils import check_env_specs  # noqa: E402
-
 import ur7e_envs  # noqa: E402
-from uniintervene_trl.envs import INFO_KEYS, make_env  # noqa: E402
+from torchrl.envs.utils import check_env_specs  # noqa: E402
 from ur7e_envs.operator import OperatorConfig  # noqa: E402
+
+from uniintervene_trl.envs import INFO_KEYS, make_env  # noqa: E402
 
 
 @pytest.mark.parametrize("task", ur7e_envs.TASKS)

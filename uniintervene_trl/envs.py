@@ -113,8 +113,8 @@ def make_gym_env(
         **task_kwargs: passed to the task constructor.
     """
     import ur7e_envs
-    from ur7e_envs.wrappers import EpisodeSeeding
     from ur7e_envs.operator import InterventionInfoWrapper, OperatorConfig, OperatorWrapper
+    from ur7e_envs.wrappers import EpisodeSeeding
 
     kwargs = dict(obs_mode=obs_mode, image_size=image_size, **task_kwargs)
     if max_episode_steps is not None:

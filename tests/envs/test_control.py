@@ -9,14 +9,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-
 from ur7e_envs.control import CartesianController, ControlConfig, validate_action  # noqa: E402
 from ur7e_envs.robot import ImpedanceGains, build_model_xml, solve_ik  # noqa: E402
 
 DOWN = np.diag([1.0, -1.0, -1.0])
 
 
-def _make(config: ControlConfig = ControlConfig(), start=(0.45, 0.0, 0.25)):
+def _make(config: ControlConfig | None = None, start=(0.45, 0.0, 0.25)):
+    config = config or ControlConfig()
     m = mujoco.MjModel.from_xml_string(build_model_xml(gains=config.gains))
     d = mujoco.MjData(m)
     solve_ik(m, d, np.array(start), DOWN)

@@ -8,7 +8,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-
 import ur7e_envs  # noqa: E402
 from ur7e_envs.evaluation import run_episode  # noqa: E402
 from ur7e_envs.operator import (  # noqa: E402

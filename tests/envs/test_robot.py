@@ -9,7 +9,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-
 from ur7e_envs.robot import (  # noqa: E402
     ARM_BODIES,
     GRIPPER_STROKE,

@@ -9,9 +9,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
-from gymnasium.utils.env_checker import check_env  # noqa: E402
-
 import ur7e_envs  # noqa: E402
+from gymnasium.utils.env_checker import check_env  # noqa: E402
 from ur7e_envs.base import OBS_MODES, PROPRIO_DIM  # noqa: E402
 
 ALL_TASKS = (*ur7e_envs.TASKS, "Reach")

@@ -32,7 +32,6 @@ import os
 import shutil
 from collections.abc import Iterator, Sequence
 
-import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 
 __all__ = ["EPISODE_KEYS", "select_transition_keys", "EpisodeLog", "load_episodes"]

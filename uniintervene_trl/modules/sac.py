@@ -20,8 +20,8 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import TensorSpec
-from torchrl.modules import NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.envs.utils import ExplorationType
+from torchrl.modules import NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
 
 from .encoders import FlatEncoder, PixelStateEncoder, mlp
 

@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
-from .hil import METHODS, CheckpointError, HILConfig, HILTrainer, MethodSpec, evaluate_policy, load_actor, register_method
+from .hil import (
+           METHODS,
+           CheckpointError,
+           HILConfig,
+           HILTrainer,
+           MethodSpec,
+           evaluate_policy,
+           load_actor,
+           register_method,
+)
 
 __all__ = ["METHODS", "CheckpointError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy",
            "load_actor", "register_method"]
