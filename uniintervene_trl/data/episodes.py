@@ -67,7 +67,7 @@ class EpisodeLog:
         obs_keys: observation keys to store.
 
     Examples:
-        >>> import tempfile
+        >>> import tempfile, torch
         >>> d = tempfile.mkdtemp()
         >>> log = EpisodeLog(d, obs_keys=["observation"])
         >>> T = 3
