@@ -94,6 +94,8 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
     task_feature_dim: ClassVar[int] = 0
     #: physics steps run in Python one by one and ``_substep`` is called after each
     needs_substep_hook: ClassVar[bool] = False
+    #: ``(position, look-at point)`` of the third-person camera (``None``: the default view)
+    scene_camera: ClassVar[tuple[tuple[float, float, float], tuple[float, float, float]] | None] = None
 
     def __init__(
         self,
@@ -141,11 +143,13 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
         return {}
 
     def _scene_xml(self) -> str:
+        extra = {"scene_camera": self.scene_camera} if self.scene_camera is not None else {}
         return build_model_xml(
             name=self.task_name,
             gains=self.control.gains,
             timestep=self.control.timestep,
             image_size=self.image_size,
+            **extra,
             **self._scene_parts(),
         )
 

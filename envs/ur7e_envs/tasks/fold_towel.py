@@ -30,7 +30,7 @@ import numpy as np
 
 from ..base import TaskStatus, UR7eTaskEnv, top_down_mat
 from ..control import ControlConfig
-from ..robot import ImpedanceGains, build_model_xml
+from ..robot import ImpedanceGains
 
 __all__ = [
     "FoldTowelEnv",
@@ -117,6 +117,7 @@ class FoldTowelEnv(UR7eTaskEnv):
         "fold the towel diagonally, laying one corner onto the opposite corner"
     )
     horizon: ClassVar[int] = 120
+    scene_camera: ClassVar[tuple] = ((0.9, -0.42, 0.5), (0.5, 0.0, 0.04))
     default_control: ClassVar[ControlConfig] = ControlConfig(
         gains=ImpedanceGains(stiffness=1500.0, damping=100.0, force_cap=40.0),
         timestep=0.004,
@@ -138,16 +139,6 @@ class FoldTowelEnv(UR7eTaskEnv):
             for k in CORNERS
         )
         return {"worldbody": towel, "equality": equality}
-
-    def _scene_xml(self) -> str:
-        return build_model_xml(
-            name=self.task_name,
-            gains=self.control.gains,
-            timestep=self.control.timestep,
-            image_size=self.image_size,
-            scene_camera=((0.9, -0.42, 0.5), (0.5, 0.0, 0.04)),
-            **self._scene_parts(),
-        )
 
     def _task_setup(self) -> None:
         m = self.model

@@ -47,7 +47,7 @@ import numpy as np
 
 from ..base import TaskStatus, UR7eTaskEnv, top_down_mat
 from ..control import ControlConfig
-from ..robot import GRIPPER_STROKE, ImpedanceGains, build_model_xml
+from ..robot import GRIPPER_STROKE, ImpedanceGains
 
 __all__ = [
     "PickEggplantEnv",
@@ -186,6 +186,7 @@ class PickEggplantEnv(UR7eTaskEnv):
     task_name = "PickEggplant"
     instruction = "pick up the eggplant and lift it, leaving the other objects undisturbed"
     horizon = 100
+    scene_camera = SCENE_CAMERA
     default_control = ControlConfig(
         gains=ImpedanceGains(stiffness=1500.0, damping=100.0, force_cap=40.0)
     )
@@ -219,16 +220,6 @@ class PickEggplantEnv(UR7eTaskEnv):
   <geom name="distractor{i}" type="{dis.gtype}" size="{size}" rgba="{rgba}" mass="{dis.mass}" {cond} {obj}/>
 </body>"""
         return {"worldbody": wb}
-
-    def _scene_xml(self) -> str:
-        return build_model_xml(
-            name=self.task_name,
-            gains=self.control.gains,
-            timestep=self.control.timestep,
-            image_size=self.image_size,
-            scene_camera=SCENE_CAMERA,
-            **self._scene_parts(),
-        )
 
     def _task_setup(self) -> None:
         m = self.model

@@ -59,7 +59,7 @@ import numpy as np
 
 from ..base import TaskStatus, UR7eTaskEnv, top_down_mat
 from ..control import GRIPPER_THRESHOLD, ControlConfig
-from ..robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains, build_model_xml
+from ..robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains
 
 __all__ = ["RAMInsertionEnv"]
 
@@ -139,6 +139,7 @@ class RAMInsertionEnv(UR7eTaskEnv):
     task_name = "RAMInsertion"
     instruction = "Insert the RAM module into the slot and press it down until it latches."
     horizon = 100
+    scene_camera = ((0.78, -0.48, 0.3), (0.48, 0.0, 0.035))
     default_control = ControlConfig(
         max_pos_error=0.035,
         gains=ImpedanceGains(stiffness=1000.0, damping=80.0, force_cap=FORCE_CAP),
@@ -163,16 +164,6 @@ class RAMInsertionEnv(UR7eTaskEnv):
         super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode, control=control)
 
     # ------------------------------------------------------------------ scene
-    def _scene_xml(self) -> str:
-        return build_model_xml(
-            name=self.task_name,
-            gains=self.control.gains,
-            timestep=self.control.timestep,
-            image_size=self.image_size,
-            scene_camera=((0.78, -0.48, 0.3), (0.48, 0.0, 0.035)),
-            **self._scene_parts(),
-        )
-
     def _scene_parts(self) -> dict[str, str]:
         g2, t, ch = GAP / 2, WALL_T, CHAMFER
         a = ch / math.sqrt(2.0)

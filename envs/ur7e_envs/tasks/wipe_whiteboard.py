@@ -30,7 +30,7 @@ import numpy as np
 
 from ..base import TaskStatus, UR7eTaskEnv, top_down_mat
 from ..control import ControlConfig, rotation_angle_between
-from ..robot import GRIPPER_STROKE, ImpedanceGains, build_model_xml, solve_ik
+from ..robot import GRIPPER_STROKE, ImpedanceGains, solve_ik
 
 __all__ = [
     "BOARD_X",
@@ -167,6 +167,7 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
     task_name: ClassVar[str] = "WipeWhiteboard"
     instruction: ClassVar[str] = "wipe the marked region off the whiteboard with the eraser"
     horizon: ClassVar[int] = 200
+    scene_camera: ClassVar[tuple] = ((0.25, -0.75, 0.62), (0.6, 0.0, 0.2))
     default_control: ClassVar[ControlConfig] = ControlConfig(
         workspace_low=(0.20, -0.40, 0.0),
         workspace_high=(0.72, 0.40, 0.45),
@@ -217,16 +218,6 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
             'solref="0.004 1" solimp="0.99 0.999 0.0005"/>',
             "sensors": '<contact name="eraser_board" geom1="eraser" geom2="board" data="force" reduce="netforce"/>',
         }
-
-    def _scene_xml(self) -> str:
-        return build_model_xml(
-            name=self.task_name,
-            gains=self.control.gains,
-            timestep=self.control.timestep,
-            image_size=self.image_size,
-            scene_camera=((0.25, -0.75, 0.62), (0.6, 0.0, 0.2)),
-            **self._scene_parts(),
-        )
 
     def _task_setup(self) -> None:
         m = self.model
