@@ -1,13 +1,18 @@
 """Write the paper's Table 1 layout from run results, with the paper's numbers beside ours.
 
-    python recipes/make_table.py --runs runs --out runs/table1.md
+    python recipes/make_table.py --runs runs --out runs/table1.md --curves runs/curves
+
+``--curves DIR`` also writes learning curves (training success, IR, evaluation SR vs env steps)
+of every ``<runs>/<method>/<task>`` to ``DIR/<method>_<task>.png``.
 """
 
 from __future__ import annotations
 
 import argparse
+import glob
+import os
 
-from uniintervene_trl.metrics import format_table1
+from uniintervene_trl.metrics import TASK_ORDER, format_table1
 
 
 def main() -> None:
@@ -15,12 +20,22 @@ def main() -> None:
     p.add_argument("--runs", default="runs")
     p.add_argument("--methods", nargs="+", default=["bc", "hil_serl"])
     p.add_argument("--out", default=None)
+    p.add_argument("--curves", default=None, help="folder for learning-curve PNGs")
     args = p.parse_args()
     table = format_table1(args.runs, args.methods)
     print(table)
     if args.out:
         with open(args.out, "w") as f:
             f.write(table + "\n")
+    if args.curves:
+        from uniintervene_trl.viz import plot_learning_curves
+
+        for method in args.methods:
+            for task in TASK_ORDER:
+                runs = sorted(d for d in glob.glob(os.path.join(args.runs, method, task, "seed_*"))
+                              if os.path.isdir(os.path.join(d, "episodes")))
+                if runs:
+                    print(plot_learning_curves(runs, os.path.join(args.curves, f"{method}_{task}.png")))
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ["EpisodeRecorder"]
+__all__ = ["EpisodeRecorder", "plot_learning_curves"]
 
 
 class EpisodeRecorder:
@@ -81,3 +81,55 @@ class EpisodeRecorder:
     def close(self) -> None:
         self.stream.flush()
         self.stream.disconnect()
+
+
+def plot_learning_curves(run_dirs: list[str], out_png: str, window: int = 10) -> str:
+    """Learning curves of HIL runs: training success, IR and evaluation SR vs env steps.
+
+    Reads each run's episode index (``episodes/index.jsonl``) and ``results.json``.
+
+    Args:
+        run_dirs: run folders (one line per run).
+        out_png: output PNG path.
+        window: moving-average window (episodes).
+    """
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for run in run_dirs:
+        index = os.path.join(run, "episodes", "index.jsonl")
+        if not os.path.isfile(index):
+            raise FileNotFoundError(f"{run!r} has no episode log ({index})")
+        with open(index) as f:
+            rows = [json.loads(line) for line in f if line.strip()]
+        steps = np.array([r["env_step"] for r in rows])
+        succ = np.array([float(r["success"]) for r in rows])
+        ir = np.array([r["human_steps"] / max(r["length"], 1) for r in rows])
+        k = max(1, min(window, len(rows)))
+        smooth = lambda x: np.convolve(x, np.ones(k) / k, mode="valid")  # noqa: E731
+        label = os.path.relpath(run)
+        axes[0].plot(steps[k - 1:], smooth(succ), label=label)
+        axes[1].plot(steps[k - 1:], smooth(ir), label=label)
+        res = os.path.join(run, "results.json")
+        if os.path.isfile(res):
+            with open(res) as f:
+                evals = json.load(f).get("evals", [])
+            if evals:
+                axes[2].plot([e["env_step"] for e in evals], [e["success_rate"] for e in evals], "o-", label=label)
+    for ax, title in zip(axes, ("training success (with takeovers)", "human intervention rate",
+                                "evaluation SR (no takeovers)")):
+        ax.set_title(title)
+        ax.set_xlabel("env steps")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(out_png)), exist_ok=True)
+    fig.savefig(out_png, dpi=90)
+    plt.close(fig)
+    return out_png
