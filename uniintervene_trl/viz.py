@@ -83,6 +83,10 @@ class EpisodeRecorder:
         self.stream.disconnect()
 
 
+def _moving_average(x: np.ndarray, k: int) -> np.ndarray:
+    return np.convolve(x, np.ones(k) / k, mode="valid")
+
+
 def plot_learning_curves(run_dirs: list[str], out_png: str, window: int = 10) -> str:
     """Learning curves of HIL runs: training success, IR and evaluation SR vs env steps.
 
@@ -111,10 +115,9 @@ def plot_learning_curves(run_dirs: list[str], out_png: str, window: int = 10) ->
         succ = np.array([float(r["success"]) for r in rows])
         ir = np.array([r["human_steps"] / max(r["length"], 1) for r in rows])
         k = max(1, min(window, len(rows)))
-        smooth = lambda x: np.convolve(x, np.ones(k) / k, mode="valid")  # noqa: E731
         label = os.path.relpath(run)
-        axes[0].plot(steps[k - 1:], smooth(succ), label=label)
-        axes[1].plot(steps[k - 1:], smooth(ir), label=label)
+        axes[0].plot(steps[k - 1:], _moving_average(succ, k), label=label)
+        axes[1].plot(steps[k - 1:], _moving_average(ir, k), label=label)
         res = os.path.join(run, "results.json")
         if os.path.isfile(res):
             with open(res) as f:

@@ -4,7 +4,32 @@ from __future__ import annotations
 
 from .demos import ExpertPolicy, collect_demos, load_demo_dataset, task_instruction
 from .episodes import EPISODE_KEYS, EpisodeLog, load_episodes, select_transition_keys
+from .labels import (
+    LabelAgreement,
+    MiningConfig,
+    MiningRule,
+    add_trigger_targets,
+    label_agreement,
+    label_statistics,
+    mine_trigger_labels,
+    minmax_normalize,
+    nttg_labels,
+    stagnation_ground_truth,
+    temporal_value_risk,
+    value_history,
+)
 from .replay import AGENT, HUMAN, POLICY, InterventionReplayBuffer, tag_transitions
+from .rollouts import (
+    PERTURBATION_KEY,
+    PERTURBATIONS,
+    PerturbationConfig,
+    PerturbedExpertPolicy,
+    RolloutConfig,
+    RolloutDataset,
+    SplitConfig,
+    assign_splits,
+    collect_rollouts,
+)
 
 __all__ = [
     "AGENT",
@@ -20,4 +45,25 @@ __all__ = [
     "select_transition_keys",
     "tag_transitions",
     "task_instruction",
+    "LabelAgreement",
+    "MiningConfig",
+    "MiningRule",
+    "add_trigger_targets",
+    "label_agreement",
+    "label_statistics",
+    "mine_trigger_labels",
+    "minmax_normalize",
+    "nttg_labels",
+    "stagnation_ground_truth",
+    "temporal_value_risk",
+    "value_history",
+    "PERTURBATIONS",
+    "PERTURBATION_KEY",
+    "PerturbationConfig",
+    "PerturbedExpertPolicy",
+    "RolloutConfig",
+    "RolloutDataset",
+    "SplitConfig",
+    "assign_splits",
+    "collect_rollouts",
 ]

@@ -65,6 +65,8 @@ class EpisodeLog:
     Args:
         run_dir: the run folder.
         obs_keys: observation keys to store.
+        extra_keys: additional per-step keys stored when an episode has them (e.g. the
+            ``perturbation`` tag of generated rollouts).
 
     Examples:
         >>> import tempfile, torch
@@ -82,17 +84,24 @@ class EpisodeLog:
         [torch.Size([3])]
     """
 
-    def __init__(self, run_dir: str, obs_keys: Sequence[NestedKey] = ("observation",)):
+    def __init__(self, run_dir: str, obs_keys: Sequence[NestedKey] = ("observation",),
+                 extra_keys: Sequence[NestedKey] = ()):
         self.dir = os.path.join(run_dir, "episodes")
         os.makedirs(self.dir, exist_ok=True)
         self.obs_keys = list(obs_keys)
+        self.extra_keys = list(extra_keys)
         self.index_path = os.path.join(self.dir, "index.jsonl")
 
     def append(self, episode: TensorDictBase, meta: dict) -> None:
         """Write one episode (``[T]`` transitions) and its metadata."""
         ep_id = int(meta["episode"])
         path = os.path.join(self.dir, f"ep_{ep_id:06d}")
-        data = select_transition_keys(episode, self.obs_keys).contiguous()
+        data = select_transition_keys(episode, self.obs_keys)
+        present = set(episode.keys(True, True))
+        for key in self.extra_keys:
+            if (key if isinstance(key, str) else tuple(key)) in present:
+                data.set(key, episode.get(key))
+        data = data.contiguous()
         tmp = path + ".tmp"
         shutil.rmtree(tmp, ignore_errors=True)
         data.memmap(tmp)
@@ -103,6 +112,10 @@ class EpisodeLog:
         os.replace(tmp, path)
         with open(self.index_path, "a") as f:
             f.write(json.dumps(meta) + "\n")
+
+    def next_episode_id(self) -> int:
+        """The id of the next episode to append (one past the largest id in the index)."""
+        return max((int(m["episode"]) + 1 for m in self.index()), default=0)
 
     def truncate(self, num_episodes: int) -> None:
         """Drop episodes with id >= ``num_episodes`` (used when a run resumes)."""
