@@ -7,7 +7,13 @@ import os
 
 import pytest
 
-from uniintervene_trl.metrics import PAPER_TABLE1, aggregate_runs, format_table1, intervention_rate, load_results
+from uniintervene_trl.metrics import (
+    PAPER_TABLE1,
+    aggregate_runs,
+    format_table1,
+    intervention_rate,
+    load_results,
+)
 
 
 def test_ir_is_a_ratio_of_sums():
