@@ -3,8 +3,10 @@
 For each task and obs mode: env steps/s of ``gym.make(...).step`` driven by the scripted
 expert (the expert's own compute is excluded from the timing), and the steps/s of the bare
 physics loop of the same model (``mj_step`` with the same substeps, nothing else), measured
-in the same run. ``ratio`` = env time per step / bare time per step (the wrapper overhead;
-target <= 1.3 in state mode).
+in the same run. The bare loop replays the expert episode's recorded mocap targets and
+controls from the same initial state, so it integrates the same motions and contacts.
+``ratio`` = env time per step / bare time per step (the wrapper overhead; target <= 1.3 in
+state mode).
 
 Targets on one core: rigid tasks >= 250 steps/s in state mode and >= 100 with two 128 px
 cameras; FoldTowel >= 60 in state mode.
@@ -29,35 +31,45 @@ TARGETS = {"state": 250.0, "pixels": 100.0, "state+pixels": 100.0}
 TOWEL_TARGET = {"state": 60.0}
 
 
-def env_rate(task: str, obs_mode: str, steps: int, image_size: int) -> float:
+def env_rate(task: str, obs_mode: str, steps: int, image_size: int) -> tuple[float, list]:
+    """Env steps/s; also returns the per-step (mocap pos, mocap quat, ctrl) of the episodes."""
     env = ur7e_envs.make(task, obs_mode=obs_mode, image_size=image_size)
     base = env.unwrapped
     env.reset(seed=0)
-    seed, elapsed = 0, 0.0
+    seed, elapsed, record = 0, 0.0, []
     for _ in range(steps):
         a = base.expert_action()
         t0 = time.perf_counter()
         _, _, term, trunc, _ = env.step(a)
         elapsed += time.perf_counter() - t0
+        d = base.data
+        record.append((seed, d.mocap_pos.copy(), d.mocap_quat.copy(), d.ctrl.copy()))
         if term or trunc:
             seed += 1
             env.reset(seed=seed)
     env.close()
-    return steps / elapsed
+    return steps / elapsed, record
 
 
-def bare_rate(task: str, steps: int) -> float:
+def bare_rate(task: str, record: list) -> float:
+    """mj_step only, replaying the recorded targets and controls from the same resets."""
     env = ur7e_envs.make(task, obs_mode="state")
-    env.reset(seed=0)
     base = env.unwrapped
     m, d = base.model, base.data
     n = base.control.substeps
-    t0 = time.perf_counter()
-    for _ in range(steps):
+    elapsed, current = 0.0, None
+    for seed, mpos, mquat, ctrl in record:
+        if seed != current:
+            env.reset(seed=seed)
+            current = seed
+        d.mocap_pos[:] = mpos
+        d.mocap_quat[:] = mquat
+        d.ctrl[:] = ctrl
+        t0 = time.perf_counter()
         mujoco.mj_step(m, d, nstep=n)
-    rate = steps / (time.perf_counter() - t0)
+        elapsed += time.perf_counter() - t0
     env.close()
-    return rate
+    return len(record) / elapsed
 
 
 def main() -> None:
@@ -71,9 +83,11 @@ def main() -> None:
     rows = []
     print(f"{'task':<16}{'mode':<14}{'env steps/s':>12}{'bare steps/s':>14}{'ratio':>8}{'target':>8}  ok")
     for task in args.task:
-        bare = bare_rate(task, args.steps)
+        bare = None
         for mode in args.mode:
-            rate = env_rate(task, mode, args.steps, args.image_size)
+            rate, record = env_rate(task, mode, args.steps, args.image_size)
+            if bare is None:  # measured right after the first mode, on its episodes
+                bare = bare_rate(task, record)
             target = (TOWEL_TARGET if task == "FoldTowel" else TARGETS).get(mode)
             ok = "-" if target is None else ("yes" if rate >= target else "NO")
             rows.append({"task": task, "mode": mode, "env_steps_per_s": rate, "bare_steps_per_s": bare,
