@@ -32,7 +32,8 @@ TOWEL_TARGET = {"state": 60.0}
 
 
 def env_rate(task: str, obs_mode: str, steps: int, image_size: int) -> tuple[float, list]:
-    """Env steps/s; also returns the per-step (mocap pos, mocap quat, ctrl) of the episodes."""
+    """Env steps/s; also returns the per-step inputs of the physics (mocap targets, controls,
+    active grasp/latch constraints and their anchors, force caps) of the episodes."""
     env = ur7e_envs.make(task, obs_mode=obs_mode, image_size=image_size)
     base = env.unwrapped
     env.reset(seed=0)
@@ -42,8 +43,9 @@ def env_rate(task: str, obs_mode: str, steps: int, image_size: int) -> tuple[flo
         t0 = time.perf_counter()
         _, _, term, trunc, _ = env.step(a)
         elapsed += time.perf_counter() - t0
-        d = base.data
-        record.append((seed, d.mocap_pos.copy(), d.mocap_quat.copy(), d.ctrl.copy()))
+        d, m = base.data, base.model
+        record.append((seed, d.mocap_pos.copy(), d.mocap_quat.copy(), d.ctrl.copy(), d.eq_active.copy(),
+                       m.eq_data.copy(), m.actuator_forcerange.copy()))
         if term or trunc:
             seed += 1
             env.reset(seed=seed)
@@ -52,19 +54,22 @@ def env_rate(task: str, obs_mode: str, steps: int, image_size: int) -> tuple[flo
 
 
 def bare_rate(task: str, record: list) -> float:
-    """mj_step only, replaying the recorded targets and controls from the same resets."""
+    """mj_step only, replaying the recorded physics inputs from the same resets."""
     env = ur7e_envs.make(task, obs_mode="state")
     base = env.unwrapped
     m, d = base.model, base.data
     n = base.control.substeps
     elapsed, current = 0.0, None
-    for seed, mpos, mquat, ctrl in record:
+    for seed, mpos, mquat, ctrl, eq_active, eq_data, forcerange in record:
         if seed != current:
             env.reset(seed=seed)
             current = seed
         d.mocap_pos[:] = mpos
         d.mocap_quat[:] = mquat
         d.ctrl[:] = ctrl
+        d.eq_active[:] = eq_active
+        m.eq_data[:] = eq_data
+        m.actuator_forcerange[:] = forcerange
         t0 = time.perf_counter()
         mujoco.mj_step(m, d, nstep=n)
         elapsed += time.perf_counter() - t0
