@@ -2,7 +2,7 @@
 
 Prints a table (task, success rate, mean steps, mean final progress), writes
 ``outputs/demo/demo.rrd`` (both cameras, the TCP path in 3D, progress over time) and
-``outputs/demo/<Task>.png`` (scene and wrist camera at reset and mid-episode).
+``outputs/demo/<Task>.png`` (scene and wrist camera at reset, mid-episode and at the end).
 
     python recipes/demo.py --seeds 3 --out outputs/demo
 """
@@ -33,7 +33,7 @@ def run_task(task: str, seeds, recorder: EpisodeRecorder, out_dir: str, image_si
         step, done = 0, False
         while True:
             cams = base.render_cameras()
-            if seed == seeds[0] and step in (0, base.horizon // 4):
+            if seed == seeds[0]:
                 snapshots.append(np.concatenate([cams["pixels_scene"], cams["pixels_wrist"]], axis=1))
             recorder.log_step(prefix, step, images={"scene": cams["pixels_scene"], "wrist": cams["pixels_wrist"]},
                               tcp_pos=base.controller.tcp_pos, scalars={"progress": info["progress"]})
@@ -46,7 +46,8 @@ def run_task(task: str, seeds, recorder: EpisodeRecorder, out_dir: str, image_si
         results.append((bool(info["success"]), step, float(info["progress"])))
     env.close()
     if snapshots:
-        Image.fromarray(np.concatenate(snapshots, axis=0)).save(os.path.join(out_dir, f"{task}.png"))
+        rows = [snapshots[0], snapshots[len(snapshots) // 2], snapshots[-1]]
+        Image.fromarray(np.concatenate(rows, axis=0)).save(os.path.join(out_dir, f"{task}.png"))
     ok = [r for r in results if r[0]]
     return {
         "success_rate": len(ok) / len(results),
