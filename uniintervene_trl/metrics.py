@@ -68,7 +68,10 @@ def aggregate_runs(results: list[dict]) -> dict:
 
 
 def format_table1(root: str, methods: Sequence[str] = ("bc", "hil_serl", "fa_rl", "uniintervene")) -> str:
-    """Markdown Table 1 (SR / IR per task and average), ours beside the paper's numbers."""
+    """Markdown Table 1 (SR / IR per task and average), ours beside the paper's numbers.
+
+    An SR marked ``*`` comes from fewer than the protocol's 3 seeds.
+    """
     head = "| Method | " + " | ".join(f"{t} SR (ours / paper) | {t} IR" for t in TASK_ORDER) + " | Avg SR | Avg IR |"
     lines = [head, "|" + "---|" * (2 * len(TASK_ORDER) + 3)]
     for m in methods:
@@ -76,7 +79,7 @@ def format_table1(root: str, methods: Sequence[str] = ("bc", "hil_serl", "fa_rl"
         for t in TASK_ORDER:
             agg = aggregate_runs(load_results(root, m, t))
             p_sr, p_ir = PAPER_TABLE1.get(m, {}).get(t, (None, None))
-            sr = f"{100 * agg['sr']:.0f}" if agg else "--"
+            sr = f"{100 * agg['sr']:.0f}{'' if agg['seeds'] >= 3 else '*'}" if agg else "--"
             ir = f"{100 * agg['ir']:.1f}" if agg.get("ir") is not None else "--"
             cells.append(f"{sr} / {p_sr if p_sr is not None else '--'}")
             cells.append(f"{ir} / {p_ir if p_ir is not None else '--'}")
@@ -87,4 +90,7 @@ def format_table1(root: str, methods: Sequence[str] = ("bc", "hil_serl", "fa_rl"
         avg_sr = f"{100 * np.mean(srs):.0f}" if srs else "--"
         avg_ir = f"{100 * np.mean(irs):.1f}" if irs else "--"
         lines.append(f"| {METHOD_NAMES.get(m, m)} | " + " | ".join(cells) + f" | {avg_sr} | {avg_ir} |")
+    lines.append("")
+    lines.append("SR: % of 20 held-out evaluation episodes (deterministic policy, no takeovers), mean over seeds; "
+                 "IR: human steps / all steps over the training runs; * fewer than 3 seeds.")
     return "\n".join(lines)
