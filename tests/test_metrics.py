@@ -37,5 +37,5 @@ def test_aggregate_and_table(tmp_path):
     assert agg["sr"] == pytest.approx(0.9) and agg["ir"] == pytest.approx(40 / 400) and agg["seeds"] == 2
     table = format_table1(root, ["bc", "hil_serl"])
     row = [line for line in table.splitlines() if line.startswith("| HIL-SERL |")][0]
-    assert "90 / 90" in row and "10.0 / 28.7" in row
+    assert "90* / 90" in row and "10.0 / 28.7" in row  # * = fewer than 3 seeds
     assert PAPER_TABLE1["uniintervene"]["RAMInsertion"] == (95, 12.1)
