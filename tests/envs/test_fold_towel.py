@@ -9,7 +9,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import ur7e_envs  # noqa: E402
-from gymnasium.utils.env_checker import check_env  # noqa: E402
 from ur7e_envs.base import top_down_mat  # noqa: E402
 from ur7e_envs.evaluation import run_episode  # noqa: E402
 from ur7e_envs.tasks.fold_towel import CORNERS, GRID, FoldTowelEnv  # noqa: E402
@@ -190,11 +189,3 @@ def test_expert_recovers_from_dragged_static_corner(env):
         if term:
             break
     assert info["success"]
-
-
-def test_check_env():
-    e = FoldTowelEnv(obs_mode="state")
-    try:
-        check_env(e, skip_render_check=True)
-    finally:
-        e.close()

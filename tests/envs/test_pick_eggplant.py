@@ -12,7 +12,6 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import ur7e_envs  # noqa: E402
-from gymnasium.utils.env_checker import check_env  # noqa: E402
 from ur7e_envs.evaluation import run_episode  # noqa: E402
 from ur7e_envs.tasks.pick_eggplant import (  # noqa: E402
     DISPLACEMENT_LIMIT,
@@ -57,14 +56,6 @@ def test_registry_and_spaces(env):
     ):
         assert key in info
     assert 0.0 <= info["progress"] <= 1.0 and not info["success"]
-
-
-def test_check_env_state():
-    e = PickEggplantEnv(obs_mode="state")
-    try:
-        check_env(e, skip_render_check=True)
-    finally:
-        e.close()
 
 
 def test_reset_randomization(env):

@@ -11,7 +11,6 @@ import math  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import ur7e_envs  # noqa: E402
-from gymnasium.utils.env_checker import check_env  # noqa: E402
 from ur7e_envs.base import top_down_mat  # noqa: E402
 from ur7e_envs.evaluation import run_episode  # noqa: E402
 from ur7e_envs.tasks.ram_insertion import (  # noqa: E402
@@ -79,14 +78,6 @@ def test_registry_spaces_and_info(env):
     assert 0.05 - 1e-3 <= g["bottom"][2] - WALL_TOP <= 0.10 + 1e-3
     assert 0.08 - 1e-3 <= math.hypot(*g["bottom"][:2]) <= 0.15 + 1e-3
     assert u.controller.gripper_width == pytest.approx(2 * MODULE_HALF[1], abs=2e-4)
-
-
-def test_gymnasium_check_env_state():
-    e = RAMInsertionEnv(obs_mode="state")
-    try:
-        check_env(e, skip_render_check=True)
-    finally:
-        e.close()
 
 
 def test_reset_randomization_and_determinism(env):

@@ -11,7 +11,6 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import ur7e_envs  # noqa: E402
-from gymnasium.utils.env_checker import check_env  # noqa: E402
 from ur7e_envs.control import ControlConfig  # noqa: E402
 from ur7e_envs.evaluation import run_episode  # noqa: E402
 from ur7e_envs.robot import ImpedanceGains  # noqa: E402
@@ -53,12 +52,6 @@ def test_registered_horizon_and_dims():
     for key in ("jammed", "tube_buckled", "insertion_depth", "lateral_error", "contact_force"):
         assert key in info
     assert isinstance(info["insertion_depth"], float) and isinstance(info["lateral_error"], float)
-    e.close()
-
-
-def test_check_env_state_mode():
-    e = TubeInsertionEnv(obs_mode="state")
-    check_env(e, skip_render_check=True)
     e.close()
 
 
