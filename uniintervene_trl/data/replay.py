@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import tempfile
 from typing import Literal
 
@@ -25,6 +24,8 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import OfflineToOnlineReplayBuffer
+
+from .._utils import atomic_dir
 
 __all__ = ["POLICY", "AGENT", "HUMAN", "tag_transitions", "InterventionReplayBuffer"]
 
@@ -177,10 +178,7 @@ class InterventionReplayBuffer:
     # ------------------------------------------------------------------ persistence
     def dumps(self, path: str) -> None:
         """Write both buffers (memmap + metadata) to ``path`` atomically."""
-        parent = os.path.dirname(os.path.abspath(path))
-        os.makedirs(parent, exist_ok=True)
-        tmp = tempfile.mkdtemp(prefix=".rb_tmp_", dir=parent)
-        try:
+        with atomic_dir(path) as tmp:
             for name, rb in (("demo", self.demo), ("online", self.online)):
                 if len(rb):
                     rb.dumps(os.path.join(tmp, name))
@@ -188,15 +186,6 @@ class InterventionReplayBuffer:
                     "demo_fraction": self.demo_fraction, "route_to_demo": list(self.route_to_demo)}
             with open(os.path.join(tmp, "meta.json"), "w") as f:
                 json.dump(meta, f)
-            old = path + ".old"
-            if os.path.exists(path):
-                os.replace(path, old)
-            os.replace(tmp, path)
-            if os.path.exists(old):
-                shutil.rmtree(old)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
 
     def loads(self, path: str) -> None:
         """Restore both buffers from :meth:`dumps` output."""

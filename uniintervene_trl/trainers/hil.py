@@ -26,8 +26,6 @@ import json
 import logging
 import os
 import random
-import shutil
-import tempfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -40,6 +38,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
 
+from .._utils import atomic_dir
 from ..data.episodes import EpisodeLog, select_transition_keys
 from ..data.replay import AGENT, HUMAN, InterventionReplayBuffer, tag_transitions
 from ..envs import make_env
@@ -166,17 +165,6 @@ def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 2
         env.close()
     return {"success_rate": float(np.mean(successes)), "mean_length": float(np.mean(lengths)),
             "episodes": episodes}
-
-
-def _atomic_dir_replace(tmp: str, final: str) -> None:
-    old = final + ".old"
-    if os.path.exists(old):
-        shutil.rmtree(old)
-    if os.path.exists(final):
-        os.replace(final, old)
-    os.replace(tmp, final)
-    if os.path.exists(old):
-        shutil.rmtree(old)
 
 
 class HILTrainer:
@@ -375,20 +363,13 @@ class HILTrainer:
 
     def save_checkpoint(self) -> str:
         """Write model, optimizers, buffers, RNG and counters atomically to ``checkpoints/latest``."""
-        parent = os.path.dirname(self.ckpt_dir)
-        os.makedirs(parent, exist_ok=True)
-        tmp = tempfile.mkdtemp(prefix=".ckpt_tmp_", dir=parent)
-        try:
+        with atomic_dir(self.ckpt_dir) as tmp:
             torch.save(self.state_dict(), os.path.join(tmp, "state.pt"))
             self.buffer.dumps(os.path.join(tmp, "buffer"))
             with open(os.path.join(tmp, "config.json"), "w") as f:
                 json.dump(self.config.to_dict(), f)
             with open(os.path.join(tmp, "COMPLETE"), "w") as f:
                 f.write(str(self.env_steps))
-            _atomic_dir_replace(tmp, self.ckpt_dir)
-        except BaseException:
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
         return self.ckpt_dir
 
     def _read_checkpoint(self) -> dict:
