@@ -25,7 +25,8 @@ def main() -> None:
         actor, cfg = load_actor(args.run_dir)
     except CheckpointError as e:
         raise SystemExit(str(e)) from None
-    res = evaluate_policy(actor, cfg.task, cfg.obs_mode, args.episodes, image_size=cfg.image_size)
+    res = evaluate_policy(actor, cfg.task, cfg.obs_mode, args.episodes, image_size=cfg.image_size,
+                          env_kwargs=cfg.env_kwargs)
     print(json.dumps(res))
 
 

@@ -11,6 +11,7 @@ Each run writes ``<out>/<method>/<task>/seed_<s>/``: ``config.json``, CSV logs, 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -37,6 +38,7 @@ def main() -> None:
     p.add_argument("--checkpoint-every", type=int, default=5000)
     p.add_argument("--out", default="runs")
     p.add_argument("--resume", action="store_true")
+    p.add_argument("--env-kwargs", default="{}", help='task constructor arguments as JSON, e.g. \'{"allow_release": false}\'')
     args = p.parse_args()
     for task in args.task:
         for seed in args.seeds:
@@ -44,7 +46,8 @@ def main() -> None:
             cfg = HILConfig(task=task, method=args.method, obs_mode=args.obs_mode, seed=seed, total_steps=args.steps,
                             utd=args.utd, demo_path=demo, eval_every=args.eval_every,
                             eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
-                            sac=SACConfig(cta_ratio=args.cta_ratio, batch_size=args.batch_size))
+                            sac=SACConfig(cta_ratio=args.cta_ratio, batch_size=args.batch_size),
+                            env_kwargs=json.loads(args.env_kwargs))
             run_dir = os.path.join(args.out, args.method, task, f"seed_{seed}")
             summary = HILTrainer(cfg, run_dir, resume=args.resume).train()
             print(f"{task} seed {seed}: SR {summary['final_eval']['success_rate']:.0%}  IR {summary['ir']:.1%}  "

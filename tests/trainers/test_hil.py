@@ -145,3 +145,12 @@ def test_load_actor_round_trip(tmp_path):
         b = actor(TensorDict({"observation": obs}, [4]))["action"]
     torch.testing.assert_close(a, b)
     assert cfg.task == "Reach" and np.isfinite(a.numpy()).all()
+
+
+def test_new_run_refuses_an_existing_run_folder(tmp_path):
+    run = str(tmp_path / "run")
+    HILTrainer(_cfg(total_steps=50), run).train()
+    before = sorted(os.listdir(os.path.join(run, "episodes")))
+    with pytest.raises(FileExistsError, match="already holds a run"):
+        HILTrainer(_cfg(total_steps=50), run)
+    assert sorted(os.listdir(os.path.join(run, "episodes"))) == before

@@ -102,6 +102,8 @@ class HILConfig:
         hidden: widths of the actor/critic heads.
         sac: SAC hyper-parameters.
         operator: ``OperatorConfig`` field overrides (dict).
+        env_kwargs: task constructor arguments for training and evaluation envs (e.g.
+            ``{"allow_release": False}`` for RAMInsertion: HIL-SERL's ``GripperCloseEnv``).
         num_threads: torch threads (1 is fastest for these small networks).
         progress_bar: show a tqdm bar.
     """
@@ -126,6 +128,7 @@ class HILConfig:
     hidden: tuple[int, ...] = (256, 256)
     sac: SACConfig = field(default_factory=SACConfig)
     operator: dict = field(default_factory=dict)
+    env_kwargs: dict = field(default_factory=dict)
     num_threads: int = 1
     progress_bar: bool = True
 
@@ -145,13 +148,14 @@ class CheckpointError(RuntimeError):
 
 
 def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 20, seed_offset: int = 10_000,
-                    image_size: int = 128, deterministic: bool = True) -> dict[str, float]:
+                    image_size: int = 128, deterministic: bool = True, env_kwargs: dict | None = None
+                    ) -> dict[str, float]:
     """Success rate of a policy over ``episodes`` held-out seeds, without any takeover.
 
     Seeds ``seed_offset + i`` are never used for training (training seeds are hashed from the
     run seed and episode index). The actor acts deterministically (its mode) by default.
     """
-    env = make_env(task, obs_mode, image_size=image_size, operator=False)
+    env = make_env(task, obs_mode, image_size=image_size, operator=False, **(env_kwargs or {}))
     successes, lengths = [], []
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     try:
@@ -191,6 +195,11 @@ class HILTrainer:
         self.config = cfg = config
         self.method = METHODS[cfg.method]
         self.run_dir = run_dir
+        if not resume and os.path.exists(os.path.join(run_dir, "config.json")):
+            raise FileExistsError(
+                f"{run_dir!r} already holds a run; resume it (resume=True / --resume) or choose another folder "
+                "(nothing was changed)"
+            )
         os.makedirs(run_dir, exist_ok=True)
         torch.set_num_threads(cfg.num_threads)
         self.obs_keys = obs_keys_for(cfg.obs_mode)
@@ -241,7 +250,8 @@ class HILTrainer:
         op = OperatorConfig(**self.config.operator) if self.method.operator else False
         extra = self.method.transforms(self) if self.method.transforms else []
         return make_env(self.config.task, self.config.obs_mode, image_size=self.config.image_size, operator=op,
-                        episode_seeding=(self.config.seed, self.episodes), transforms=extra)
+                        episode_seeding=(self.config.seed, self.episodes), transforms=extra,
+                        **self.config.env_kwargs)
 
     @property
     def collector(self) -> Collector:
@@ -296,7 +306,8 @@ class HILTrainer:
     def evaluate(self, episodes: int | None = None) -> dict[str, float]:
         """SR of the deterministic actor on held-out seeds, no takeovers."""
         res = evaluate_policy(self.actor, self.config.task, self.config.obs_mode,
-                              episodes or self.config.eval_episodes, image_size=self.config.image_size)
+                              episodes or self.config.eval_episodes, image_size=self.config.image_size,
+                              env_kwargs=self.config.env_kwargs)
         res["env_step"] = self.env_steps
         self.evals.append(res)
         self.logger.log_metrics({"eval/success_rate": res["success_rate"]}, step=self.env_steps)
