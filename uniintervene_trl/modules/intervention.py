@@ -39,8 +39,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
@@ -50,6 +48,7 @@ from tensordict import NestedKey
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from .._utils import atomic_dir
 from .encoders import PixelStateEncoder, mlp
 from .sac import obs_keys_for
 
@@ -353,27 +352,13 @@ def save_intervention(net: InterventionNet, path: str, extra: Mapping[str, Any] 
         ('x', True)
     """
     path = os.path.abspath(os.fspath(path))
-    parent = os.path.dirname(path)
-    os.makedirs(parent, exist_ok=True)
-    tmp = tempfile.mkdtemp(prefix=".tmp_intervention_", dir=parent)
-    try:
+    with atomic_dir(path) as tmp:
         state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
         torch.save(state, os.path.join(tmp, WEIGHTS_FILE))
         meta = {"format": "uniintervene_trl.intervention/1", "config": net.config.to_dict(),
                 "extra": dict(extra or {})}
         with open(os.path.join(tmp, CONFIG_FILE), "w") as f:
             json.dump(meta, f, indent=2)
-        old = None
-        if os.path.exists(path):
-            old = tempfile.mkdtemp(prefix=".old_intervention_", dir=parent)
-            os.rmdir(old)
-            os.replace(path, old)
-        os.replace(tmp, path)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return path
 
 

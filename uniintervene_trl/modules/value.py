@@ -23,8 +23,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
-import tempfile
 import zlib
 from collections.abc import Mapping, Sequence
 from typing import Any, Literal
@@ -34,6 +32,7 @@ from tensordict import NestedKey
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from .._utils import atomic_dir
 from .encoders import PixelStateEncoder, mlp
 
 __all__ = [
@@ -283,30 +282,16 @@ def save_proxy_value(net: ProxyValue, path: str | os.PathLike, config: Mapping[s
         ('Reach', 8)
     """
     path = os.path.abspath(os.fspath(path))
-    parent = os.path.dirname(path)
-    os.makedirs(parent, exist_ok=True)
     meta = dict(config or {})
     if "model" in meta:
         raise ValueError("config key 'model' is reserved for the constructor arguments")
     meta.update({"format": _FORMAT, "model": dict(net.hparams)})
     text = json.dumps(meta, indent=2, default=str)
-    tmp = tempfile.mkdtemp(prefix=".tmp_" + os.path.basename(path), dir=parent)
-    try:
+    with atomic_dir(path) as tmp:
         state = {k: v.detach().cpu() for k, v in net.state_dict().items()}
         torch.save(state, os.path.join(tmp, _WEIGHTS))
         with open(os.path.join(tmp, _CONFIG), "w") as f:
             f.write(text)
-        old = None
-        if os.path.exists(path):
-            old = tempfile.mkdtemp(prefix=".old_" + os.path.basename(path), dir=parent)
-            os.rmdir(old)
-            os.replace(path, old)
-        os.replace(tmp, path)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return path
 
 
