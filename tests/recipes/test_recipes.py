@@ -58,3 +58,15 @@ def test_expert_eval_and_demo(workdir):
     assert "RAMInsertion" in out
     assert os.path.getsize(os.path.join(workdir, "demo", "demo.rrd")) > 1000
     assert os.path.isfile(os.path.join(workdir, "demo", "RAMInsertion.png"))
+
+
+def test_rollouts_value_intervention_chain(workdir):
+    out = _run("collect_rollouts.py", "--task", "Reach", "--episodes", "12", "--out", "rollouts/Reach", cwd=workdir)
+    assert "episodes" in out.lower()
+    _run("train_value.py", "--rollouts", "rollouts/Reach", "--out", "value/Reach", "--max-epochs", "2", cwd=workdir)
+    assert os.path.isfile(os.path.join(workdir, "value", "Reach", "quality.json"))
+    assert os.path.isfile(os.path.join(workdir, "value", "Reach", "value_overlay.png"))
+    _run("train_intervention.py", "--rollouts", "rollouts/Reach", "--value", "value/Reach/value",
+         "--out", "intervention/Reach", "--epochs", "2", cwd=workdir)
+    produced = os.listdir(os.path.join(workdir, "intervention", "Reach"))
+    assert produced, "train_intervention wrote nothing"
