@@ -1,0 +1,31 @@
+"""The README's quickstart runs (at a smaller scale)."""
+
+from __future__ import annotations
+
+import os
+import re
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+
+
+def _blocks():
+    with open(os.path.join(ROOT, "README.md")) as f:
+        return re.findall(r"```python\n(.*?)```", f.read(), flags=re.S)
+
+
+def test_quickstart_torchrl_loop_runs():
+    code = _blocks()[0]
+    assert "Collector" in code and "total_frames=5_000" in code
+    code = code.replace("total_frames=5_000", "total_frames=100").replace(
+        "range(batch.numel())", "range(2)")
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
+    assert 0.0 <= float(namespace["human"]) <= 1.0
+    assert len(namespace["buffer"].online) == 100
+
+
+def test_quickstart_gymnasium_runs():
+    code = _blocks()[1]
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
+    assert namespace["info"]["intervener"] in (0, 2)
