@@ -25,6 +25,8 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/env_throughput.py
+	$(PY) bench/sac_throughput.py --env-steps 1000
+	$(PY) bench/critic_latency.py
 
 lint: $(STAMP)
 	$(PY) -m ruff check uniintervene_trl envs recipes tests bench
