@@ -79,7 +79,12 @@ def main() -> None:
     p.add_argument("--instruction-dim", type=int, default=0, help="instruction embedding size (0: off)")
     p.add_argument("--failure-reward", type=float, default=None,
                    help="make the end of a failed episode terminal with this reward (default: bootstrap)")
-    p.add_argument("--label-on-failures", action="store_true", help="also regress V onto v_t = 0 on failures")
+    p.add_argument("--label-on-failures", action=argparse.BooleanOptionalAction,
+                   default=ProxyValueLossConfig.label_on_failures,
+                   help="also regress V onto v_t = 0 on failures (Appendix 'Progress Labeling')")
+    p.add_argument("--value-output", default=ProxyValueTrainConfig.value_output, choices=["linear", "sigmoid"],
+                   help="value heads: unbounded, or squashed into (0, 1)")
+    p.add_argument("--cql-weight", type=float, default=ProxyValueLossConfig.cql_weight)
     p.add_argument("--target-tau", type=float, default=None, help="Polyak target copy for the TD bootstrap")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="torch threads")
@@ -91,9 +96,11 @@ def main() -> None:
         torch.set_num_threads(args.threads)
 
     ds = RolloutDataset(args.rollouts)
-    loss = ProxyValueLossConfig(failure_reward=args.failure_reward, label_on_failures=args.label_on_failures)
+    loss = ProxyValueLossConfig(failure_reward=args.failure_reward, label_on_failures=args.label_on_failures,
+                                cql_weight=args.cql_weight)
     cfg = ProxyValueTrainConfig(loss=loss, max_epochs=args.max_epochs, batch_size=args.batch_size, lr=args.lr,
-                                instruction_dim=args.instruction_dim, target_tau=args.target_tau, seed=args.seed)
+                                instruction_dim=args.instruction_dim, target_tau=args.target_tau, seed=args.seed,
+                                value_output=args.value_output)
     t0 = time.perf_counter()
     net, history = train_proxy_value(ds, cfg, obs_mode=args.obs_mode, image_size=args.image_size)
     seconds = time.perf_counter() - t0

@@ -228,6 +228,27 @@ def test_unrecovered_drop_marks_trough():
     assert (_rules(end)[-1] & MiningRule.DROP) != 0
 
 
+RUNNING = MiningConfig(scope="running")
+
+
+def test_running_scope_is_causal_and_matches_the_rules():
+    stalled = np.concatenate([np.linspace(0, 0.3, 15), np.full(30, 0.3), np.linspace(0.3, 1, 25)])
+    # causal: the label of step t depends only on V_0..V_t (decline and plateau rules; no drop here)
+    full = _rules(stalled, RUNNING)
+    assert all(_rules(stalled[:t + 1], RUNNING)[t] == full[t] for t in range(len(stalled)))
+    # a steady rise never fires, a stall at a new running maximum does (the raw level bounds it)
+    assert not _rules(np.linspace(0, 1, 60), RUNNING).any()
+    plat = (full & MiningRule.PLATEAU) != 0
+    assert plat[25:45].all() and not plat[:15].any() and not plat[50:].any()
+    # ... unless the raw value is near completion
+    assert not _rules(np.concatenate([np.linspace(0, 0.95, 40), np.full(20, 0.95)]), RUNNING).any()
+    # a decline fires as with whole-episode normalization
+    decline = np.concatenate([np.linspace(0, 0.8, 30), np.linspace(0.8, 0.3, 25)])
+    assert ((_rules(decline, RUNNING) & MiningRule.DECLINE) != 0)[40:].all()
+    with pytest.raises(ValueError, match="scope"):
+        MiningConfig(scope="future")
+
+
 def test_mining_input_kinds_and_config():
     v = np.concatenate([np.linspace(0, 0.3, 15), np.full(30, 0.3), np.linspace(0.3, 1, 25)])
     labels, rules = mine_trigger_labels(torch.tensor(v, dtype=torch.float32)[:, None])

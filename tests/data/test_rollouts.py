@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 
+import numpy as np
 import pytest
 import torch
 
@@ -20,7 +21,7 @@ from uniintervene_trl.data import (
     collect_rollouts,
     load_episodes,
 )
-from uniintervene_trl.data.rollouts import _toy_episodes
+from uniintervene_trl.data.rollouts import _toy_episodes, sample_plan
 
 MIXED = RolloutConfig(modes={"clean": 0.5, "persistent": 0.5},
                       perturbation=PerturbationConfig(kinds={"stall": 0.5, "jam": 0.5}))
@@ -108,7 +109,8 @@ def test_log_roundtrip_metadata_and_append(reach_run, tmp_path):
 
 
 def test_operator_corrects_after_a_stall():
-    cfg = RolloutConfig(modes={"corrected": 1.0}, perturbation=PerturbationConfig(kinds={"stall": 1.0}),
+    cfg = RolloutConfig(modes={"corrected": 1.0},
+                        perturbation=PerturbationConfig(kinds={"stall": 1.0}, final_kinds=None, final_onset=None),
                         events=(1, 1), max_episode_steps=80)
     eps, metas = collect_rollouts("PickEggplant", 2, config=cfg, seed=7)
     for ep, m in zip(eps, metas):
@@ -120,6 +122,37 @@ def test_operator_corrects_after_a_stall():
         assert int(human[0]) == ev["end"] > ev["start"]  # takeover right after the stall
         assert not ep["perturbation"][who == HUMAN].any()
         assert m["success"]
+
+
+def test_wander_leaves_the_task_and_fails():
+    pc = PerturbationConfig(final_kinds={"wander": 1.0}, final_onset=(0.0, 0.05), wander_distance=(0.15, 0.15),
+                            wander_release=1.0)
+    cfg = RolloutConfig(modes={"persistent": 1.0}, perturbation=pc, events=(1, 1), max_episode_steps=60)
+    eps, metas = collect_rollouts("PickEggplant", 2, config=cfg, seed=11)
+    for ep, m in zip(eps, metas):
+        (ev,) = m["perturbations"]
+        assert ev["kind"] == "wander" and ev["end"] is None and not m["success"]
+        pert = ep["perturbation"].reshape(-1)
+        assert bool((pert[ev["start"]:] == PERTURBATIONS["wander"]).all())
+        tcp = ep["observation"][:, :3]  # the TCP position leads the state vector
+        travelled = (tcp[ev["start"]:] - tcp[ev["start"]]).norm(dim=-1).max()
+        assert travelled > 0.08  # it went far away, not a jitter in place
+        assert bool((ep["action"][ev["start"]:, 6] < -0.5).all())  # and let go
+
+
+def test_final_perturbation_onset_and_kinds():
+    pc = PerturbationConfig(kinds={"stall": 1.0}, final_kinds={"jam": 1.0}, final_onset=(0.1, 0.2))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        mode, events = sample_plan(RolloutConfig(modes={"persistent": 1.0}, perturbation=pc, events=(2, 3)), rng)
+        assert [e["kind"] for e in events[:-1]] == ["stall"] * (len(events) - 1)
+        assert events[-1]["kind"] == "jam" and events[-1]["duration"] is None
+        assert 0.1 <= events[-1]["onset"] <= 0.2 and all(e["onset"] <= events[-1]["onset"] for e in events)
+    # transient episodes draw only from ``kinds``, with the usual onsets
+    _, events = sample_plan(RolloutConfig(modes={"transient": 1.0}, perturbation=pc, events=(3, 3)), rng)
+    assert all(e["kind"] == "stall" and e["duration"] is not None for e in events)
+    with pytest.raises(ValueError, match="durations lacks"):
+        PerturbationConfig(final_kinds={"wander": 1.0}, durations={"stall": (1, 2)}, kinds={"stall": 1.0})
 
 
 def test_nttg_labels_hand_case():

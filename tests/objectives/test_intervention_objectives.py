@@ -10,7 +10,12 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDict
 
-from uniintervene_trl.data.labels import mine_trigger_labels, temporal_value_risk, value_history
+from uniintervene_trl.data.labels import (
+    MiningConfig,
+    mine_trigger_labels,
+    temporal_value_risk,
+    value_history,
+)
 from uniintervene_trl.data.rollouts import _toy_episodes
 from uniintervene_trl.metrics import (
     auroc,
@@ -102,7 +107,11 @@ def test_prepare_with_proxy_value():
     assert torch.allclose(ep0["target_latent"], z)
     assert torch.allclose(ep0["value_history"], value_history(v[:, 0], 8))
     assert torch.allclose(ep0["tvr_risk"][:, 0], temporal_value_risk(v[:, 0]).float())
-    assert torch.equal(ep0["trigger_label"][:, 0] > 0, mine_trigger_labels(v[:, 0])[0])
+    # labels are mined on the causally (running) normalized value by default
+    running_labels = mine_trigger_labels(v[:, 0], MiningConfig(scope="running"))[0]
+    assert torch.equal(ep0["trigger_label"][:, 0] > 0, running_labels)
+    episode = prepare_intervention_data(eps, vnet, config=TargetConfig(mining=MiningConfig()))[:15]
+    assert torch.equal(episode["trigger_label"][:, 0] > 0, mine_trigger_labels(v[:, 0])[0])
     assert not td["target_latent"].requires_grad
     # the default history is normalized by the causal running min / max
     v0 = v[:, 0]

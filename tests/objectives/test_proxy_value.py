@@ -84,7 +84,7 @@ def test_td_smooth_l1_linear_regime():
 
 
 def test_label_and_hinge_only_on_successes():
-    loss = ProxyValueLoss(HeadsAreInputs())
+    loss = ProxyValueLoss(HeadsAreInputs(), ProxyValueLossConfig(label_on_failures=False))
     # rows: success with a drop 0.7 -> 0.5, success rising 0.2 -> 0.9, failure with a drop (ignored)
     td = _batch([[0.7, 0.8], [0.2, 0.3], [0.9, 0.9]], [[0.5, 0.5], [0.9, 1.0], [0.0, 0.0]],
                 [0, 0, 0], [False] * 3, [True, True, False], [0.5, 0.5, 0.0])
@@ -92,7 +92,7 @@ def test_label_and_hinge_only_on_successes():
     assert float(out["term_mono"]) == pytest.approx((0.2 + 0.0) / 2)
     assert float(out["term_label"]) == pytest.approx((0.5 * 0.2 ** 2 + 0.5 * 0.3 ** 2) / 2)
     assert float(out["loss_label"]) == pytest.approx(0.3 * float(out["term_label"]))
-    on_fail = ProxyValueLoss(HeadsAreInputs(), ProxyValueLossConfig(label_on_failures=True))(td)
+    on_fail = ProxyValueLoss(HeadsAreInputs())(td)  # the default: failures regress onto v_t = 0
     assert float(on_fail["term_label"]) == pytest.approx((0.5 * 0.2 ** 2 + 0.5 * 0.3 ** 2 + 0.5 * 0.9 ** 2) / 3)
 
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, TypeVar
+from typing import Literal, NamedTuple, TypeVar
 
 import numpy as np
 import torch
@@ -279,6 +279,13 @@ class MiningConfig:
             that is no recovery). An unrecovered drop marks its trough (the minimum of
             ``V`` from the pre-drop peak to ``recover_horizon`` steps after the drop).
         normalize: mine on the per-episode min-max normalized value (the paper's setting).
+        scope: the min-max range of that normalization: ``"episode"`` (the whole episode,
+            the paper's offline labels) or ``"running"`` (the running min / max of
+            ``V_0..V_t``: the causal normalization the online trigger can compute, so the
+            decline and plateau labels become a function of what the module sees). A stall
+            at a new running maximum normalizes to 1, so with ``"running"`` the
+            ``plateau_max_value`` bound applies to the raw value (a ``[0, 1]`` progress
+            value, e.g. the sigmoid proxy value).
         min_range: the guard of :func:`minmax_normalize`.
 
     Examples:
@@ -299,6 +306,7 @@ class MiningConfig:
     recover_horizon: int = 10
     recover_frac: float = 0.8
     normalize: bool = True
+    scope: Literal["episode", "running"] = "episode"
     min_range: float = DEFAULT_MIN_RANGE
 
     def __post_init__(self):
@@ -309,22 +317,29 @@ class MiningConfig:
         for name in ("decline_frac", "plateau_frac", "recover_frac"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"MiningConfig.{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.scope not in ("episode", "running"):
+            raise ValueError(f"MiningConfig.scope must be 'episode' or 'running', got {self.scope!r}")
 
 
-def _mine(v: np.ndarray, cfg: MiningConfig) -> np.ndarray:
+def _mine(v: np.ndarray, cfg: MiningConfig, lo: np.ndarray, span: np.ndarray, level: np.ndarray) -> np.ndarray:
+    """Rule bits of the raw curve ``v``; the window ending at ``t`` is normalized by ``(lo_t, span_t)``.
+
+    ``level`` is what ``plateau_max_value`` bounds at each step.
+    """
     T, W = v.shape[0], cfg.window
     rules = np.zeros(T, dtype=np.int64)
     dv = np.diff(v, prepend=v[:1])
     if T > W:
-        win = np.lib.stride_tricks.sliding_window_view(v, W + 1)  # row j: V_{j..j+W}, t = j + W
-        dwin = np.lib.stride_tricks.sliding_window_view(dv[1:], W)  # dV_{t-W+1..t}
+        lo_t, span_t = lo[W:, None], span[W:, None]
+        win = (np.lib.stride_tricks.sliding_window_view(v, W + 1) - lo_t) / span_t  # row j: t = j + W
+        dwin = np.lib.stride_tricks.sliding_window_view(dv[1:], W) / span_t  # dV_{t-W+1..t}
         x = np.arange(W + 1, dtype=float) - W / 2
         slope = (win * x).sum(-1) / (x**2).sum()
         decline = (slope < -cfg.decline_slope) & ((dwin < -cfg.decline_step).mean(-1) >= cfg.decline_frac)
         plateau = (
             ((np.abs(dwin) < cfg.plateau_flat).mean(-1) >= cfg.plateau_frac)
             & (win.max(-1) - win.min(-1) < cfg.plateau_amplitude)
-            & (v[W:] < cfg.plateau_max_value)
+            & (level[W:] < cfg.plateau_max_value)
         )
         rules[W:] |= np.where(decline, int(MiningRule.DECLINE), 0)
         rules[W:] |= np.where(plateau, int(MiningRule.PLATEAU), 0)
@@ -333,7 +348,7 @@ def _mine(v: np.ndarray, cfg: MiningConfig) -> np.ndarray:
         start = max(0, t - cfg.drop_span)
         peak = start + int(np.argmax(v[start:t]))  # the pre-drop level
         depth = v[peak] - v[t]
-        if depth <= cfg.drop_threshold:
+        if depth <= cfg.drop_threshold * span[t]:
             continue
         future = v[t + 1:t + 1 + H]
         if future.size and future.max() >= v[t] + cfg.recover_frac * depth:
@@ -373,9 +388,17 @@ def mine_trigger_labels(values, config: MiningConfig | None = None):
     if v.size == 0:
         rules = np.zeros(0, dtype=np.int64)
     else:
-        if cfg.normalize:
-            v = minmax_normalize(v, cfg.min_range)
-        rules = _mine(v, cfg)
+        if not cfg.normalize:
+            lo, span = np.zeros_like(v), np.ones_like(v)
+        elif cfg.scope == "running":
+            lo = np.minimum.accumulate(v)
+            span = np.maximum(np.maximum.accumulate(v) - lo, cfg.min_range)
+        else:
+            lo = np.full_like(v, v.min())
+            span = np.full_like(v, max(v.max() - v.min(), cfg.min_range))
+        # a stall at a new running maximum normalizes to 1: there the bound applies to the raw value
+        level = v if cfg.normalize and cfg.scope == "running" else (v - lo) / span
+        rules = _mine(v, cfg, lo, span, level)
     return _like(rules != 0, values), _like(rules, values)
 
 

@@ -15,7 +15,9 @@ Perturbation kinds (:class:`PerturbationConfig`): ``stall`` (zero actions: the a
 still, the gripper holds its command), ``jitter`` (random actions: the arm wanders around
 where it was), ``jam`` (task-appropriate: push down off-target, or, on WipeWhiteboard, press
 hard into the board without sweeping), ``drop`` (the expert's motion with the gripper
-opened). Their timing uses the privileged progress (as the simulated operator does); it is
+opened), ``wander`` (the arm leaves the task for a random point of the workspace, sometimes
+letting go of what it holds, and explores there: the unproductive exploration of an RL
+policy, whose states lie off every successful trajectory). Their timing uses the privileged progress (as the simulated operator does); it is
 never stored in the observation.
 Each episode follows one of four modes (:class:`RolloutConfig`): ``clean`` (no perturbation),
 ``transient`` (finite perturbations the closed-loop expert recovers from, mostly successes),
@@ -73,13 +75,13 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-PerturbationKind = Literal["stall", "jitter", "jam", "drop"]
+PerturbationKind = Literal["stall", "jitter", "jam", "drop", "wander"]
 EpisodeMode = Literal["clean", "transient", "persistent", "corrected"]
 SplitName = Literal["train", "val", "test"]
 JamStyle = Literal["press_down", "press_forward"]
 
 #: value of the per-step ``perturbation`` key for each kind
-PERTURBATIONS: dict[str, int] = {"none": 0, "stall": 1, "jitter": 2, "jam": 3, "drop": 4}
+PERTURBATIONS: dict[str, int] = {"none": 0, "stall": 1, "jitter": 2, "jam": 3, "drop": 4, "wander": 5}
 #: the per-step key that records the injected perturbation (``[T, 1]`` int64)
 PERTURBATION_KEY: NestedKey = "perturbation"
 EPISODE_MODES: tuple[str, ...] = ("clean", "transient", "persistent", "corrected")
@@ -135,12 +137,26 @@ class PerturbationConfig:
             ``press_forward`` (closed loop): press hard into the whiteboard (``+x``) in
             place, without sweeping.
         default_jam: the jam style of the unlisted tasks.
+        wander_distance: ``(low, high)`` distance [m] of a wander's destination from the TCP
+            at onset (a random direction, mostly horizontal, clipped to the workspace box).
+        wander_release: probability that a wander opens the gripper (drops what it holds).
+        final_kinds: kind probabilities of the open-ended last perturbation of
+            ``persistent`` / ``corrected`` episodes (``None``: ``kinds``). The default makes
+            most failures leave the successful trajectories (wander, jam, drop), as the
+            failures of a learning policy do, instead of freezing in a state that
+            successful episodes also pass through.
+        final_onset: ``onset`` range of that last perturbation (``None``: ``onset`` /
+            ``onset_by_task``). A learning policy mostly fails before its first subgoal
+            (no grasp, no contact), so failed episodes by default leave the task early and
+            stay low, like the failures of Appendix "Value Function Quality"; a task in
+            ``onset_by_task`` keeps its own range.
     """
 
     kinds: Mapping[str, float] = field(
         default_factory=lambda: {"stall": 0.3, "jitter": 0.25, "jam": 0.25, "drop": 0.2})
     durations: Mapping[str, tuple[int, int]] = field(
-        default_factory=lambda: {"stall": (8, 30), "jitter": (5, 20), "jam": (8, 25), "drop": (3, 8)})
+        default_factory=lambda: {"stall": (8, 30), "jitter": (5, 20), "jam": (8, 25), "drop": (3, 8),
+                                 "wander": (8, 25)})
     onset: tuple[float, float] = (0.05, 0.7)
     onset_by_task: Mapping[str, tuple[float, float]] = field(
         default_factory=lambda: {"RAMInsertion": (0.02, 0.25)})
@@ -153,19 +169,33 @@ class PerturbationConfig:
     jam_press_depth: float = 0.022
     jam_style: Mapping[str, JamStyle] = field(default_factory=lambda: {"WipeWhiteboard": "press_forward"})
     default_jam: JamStyle = "press_down"
+    wander_distance: tuple[float, float] = (0.08, 0.2)
+    wander_release: float = 0.5
+    final_kinds: Mapping[str, float] | None = field(
+        default_factory=lambda: {"wander": 0.45, "jam": 0.2, "drop": 0.15, "stall": 0.1, "jitter": 0.1})
+    final_onset: tuple[float, float] | None = (0.0, 0.35)
 
     def __post_init__(self):
         kinds = [k for k in PERTURBATIONS if k != "none"]
         _check_probs("PerturbationConfig.kinds", self.kinds, kinds)
-        for k in self.kinds:
+        if self.final_kinds is not None:
+            _check_probs("PerturbationConfig.final_kinds", self.final_kinds, kinds)
+        for k in set(self.kinds) | set(self.final_kinds or {}):
+            if k not in self.durations:
+                raise ValueError(f"PerturbationConfig.durations lacks an entry for {k!r}")
             lo, hi = self.durations[k]
             if not 1 <= lo <= hi:
                 raise ValueError(f"PerturbationConfig.durations[{k!r}] must satisfy 1 <= low <= high")
-        for lo, hi in [self.onset, *self.onset_by_task.values()]:
+        for lo, hi in [self.onset, *self.onset_by_task.values(), *([self.final_onset] if self.final_onset else [])]:
             if not 0.0 <= lo <= hi < 1.0:
                 raise ValueError(f"PerturbationConfig onsets must satisfy 0 <= low <= high < 1, got {(lo, hi)}")
         if not 0.0 <= self.jitter_correlation < 1.0:
             raise ValueError("PerturbationConfig.jitter_correlation must be in [0, 1)")
+        if not 0.0 <= self.wander_distance[0] <= self.wander_distance[1]:
+            raise ValueError(f"PerturbationConfig.wander_distance must satisfy 0 <= low <= high, "
+                             f"got {self.wander_distance}")
+        if not 0.0 <= self.wander_release <= 1.0:
+            raise ValueError("PerturbationConfig.wander_release must be in [0, 1]")
         styles = ("press_down", "press_forward")
         if self.default_jam not in styles or any(s not in styles for s in self.jam_style.values()):
             raise ValueError(f"jam styles must be one of {styles}")
@@ -235,13 +265,17 @@ def sample_plan(config: RolloutConfig, rng: np.random.Generator, task: str = "")
     n = int(rng.integers(config.events[0], config.events[1] + 1))
     lo, hi = pc.onset_by_task.get(task, pc.onset)
     onsets = np.sort(rng.uniform(lo, hi, n))
+    open_ended = mode in ("persistent", "corrected")
+    if open_ended and pc.final_onset is not None and task not in pc.onset_by_task:
+        # the open-ended perturbation comes last: the earlier (finite) ones precede it
+        onsets[-1] = rng.uniform(*pc.final_onset)
+        onsets[:-1] = np.minimum(onsets[:-1], onsets[-1])
     events = []
     for i, u in enumerate(onsets):
-        kind = _choice(rng, pc.kinds)
+        final = i == n - 1 and open_ended
+        kind = _choice(rng, pc.final_kinds if final and pc.final_kinds is not None else pc.kinds)
         lo, hi = pc.durations[kind]
-        duration: int | None = int(rng.integers(lo, hi + 1))
-        if i == n - 1 and mode in ("persistent", "corrected"):
-            duration = None
+        duration: int | None = None if final else int(rng.integers(lo, hi + 1))
         events.append({"kind": kind, "onset": float(u), "duration": duration})
     return mode, events
 
@@ -308,9 +342,17 @@ class PerturbedExpertPolicy(TensorDictModuleBase):
             a = np.zeros(7)
             a[:3] = [pc.jam_lateral * np.cos(th), pc.jam_lateral * np.sin(th), -pc.jam_push]
             ev["action"] = a
-        elif ev["kind"] == "jitter":
-            ev["anchor"] = self._task_env.controller.tcp_pos.copy()
+        elif ev["kind"] in ("jitter", "wander"):
+            c = self._task_env.controller
+            ev["anchor"] = c.tcp_pos.copy()
             ev["noise"] = pc.jitter_radius * self._rng.standard_normal(3)
+            ev["gripper"] = 0.0  # hold
+            if ev["kind"] == "wander":
+                d = self._rng.normal(size=3) * np.array([1.0, 1.0, 0.4])
+                d /= max(np.linalg.norm(d), 1e-9)
+                dist = self._rng.uniform(*pc.wander_distance)
+                ev["anchor"] = np.clip(ev["anchor"] + dist * d, c.low, c.high)
+                ev["gripper"] = -1.0 if self._rng.random() < pc.wander_release else 0.0
         self._active = ev
         self.record.append(ev)
 
@@ -336,7 +378,8 @@ class PerturbedExpertPolicy(TensorDictModuleBase):
             return a
         rho = pc.jitter_correlation
         ev["noise"] = rho * ev["noise"] + np.sqrt(1 - rho**2) * pc.jitter_radius * self._rng.standard_normal(3)
-        a = self._task_env.controller.delta_action_to(ev["anchor"] + ev["noise"], None, 0.0)
+        # jitter wanders around where it started; wander around a far destination
+        a = self._task_env.controller.delta_action_to(ev["anchor"] + ev["noise"], None, ev["gripper"])
         a[3:6] = pc.jitter_rot_scale * self._rng.standard_normal(3)
         return a
 
@@ -371,7 +414,7 @@ class PerturbedExpertPolicy(TensorDictModuleBase):
 
     def episode_record(self) -> list[dict]:
         """The injected perturbations of the episode, JSON-serializable."""
-        hidden = ("action", "anchor", "noise", "remaining", "style")
+        hidden = ("action", "anchor", "noise", "remaining", "style", "gripper")
         return [{k: v for k, v in ev.items() if k not in hidden} for ev in self.record]
 
 
@@ -412,7 +455,7 @@ def collect_rollouts(
         record of :class:`PerturbedExpertPolicy`), ``perturbed_steps``, ``source``.
 
     Examples:
-        >>> stalls = PerturbationConfig(kinds={"stall": 1.0}, onset=(0.1, 0.3))
+        >>> stalls = PerturbationConfig(kinds={"stall": 1.0}, onset=(0.1, 0.3), final_kinds=None, final_onset=None)
         >>> eps, metas = collect_rollouts("Reach", 2, config=RolloutConfig(modes={"persistent": 1.0},
         ...     perturbation=stalls, max_episode_steps=20))
         >>> [m["success"] for m in metas], int(eps[0]["perturbation"].ne(0).sum()) == metas[0]["perturbed_steps"]

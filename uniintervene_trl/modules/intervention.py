@@ -101,6 +101,11 @@ class InterventionConfig:
         history_len: ``K``, the value history holds ``K + 1`` values (Eq. 6: ``K = 8``).
         history_dim: embedding size of the value-history encoder (32).
         history_hidden: hidden width of the value-history encoder.
+        history_diff_scale: the one-step differences enter the history encoder multiplied by
+            this factor. The mining rules separate flat from rising windows at changes of
+            ~0.01 per step on a ``[0, 1]`` value (:class:`~uniintervene_trl.data.labels.MiningConfig`);
+            scaled by 50 those differences are of order one, like the values, instead of
+            vanishing next to them at the encoder's input.
         instruction_dim: size of an instruction embedding concatenated to the backbone input
             (0: none).
         image_size: camera resolution in pixel modes.
@@ -124,7 +129,8 @@ class InterventionConfig:
     head_hidden: int = 256
     history_len: int = 8
     history_dim: int = 32
-    history_hidden: int = 64
+    history_hidden: int = 256
+    history_diff_scale: float = 50.0
     instruction_dim: int = 0
     image_size: int = 128
     future: bool = True
@@ -232,7 +238,7 @@ class InterventionNet(nn.Module):
         """The trend input of the risk / trigger heads: the history embedding, or ``V_t`` (``tvr=False``)."""
         if self.history_encoder is None:
             return value_history[..., -1:]
-        diffs = value_history.diff(dim=-1)
+        diffs = value_history.diff(dim=-1) * self.config.history_diff_scale
         return self.history_encoder(torch.cat([value_history, diffs], -1))
 
     def forward(self, *inputs: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -173,8 +173,11 @@ class ProxyValue(nn.Module):
     """Twin-head proxy value ``V(o, l) = min(V1(o, l), V2(o, l))`` (Appendix "Proxy Value Function").
 
     Both heads read the shared :attr:`encoder` latent through their own LayerNorm MLP
-    (one hidden layer of ``latent_dim`` units); outputs are unbounded scalars (the NTTG labels
-    and the sparse-reward TD targets keep them near ``[0, 1]``).
+    (one hidden layer of ``latent_dim`` units). ``output="linear"`` gives unbounded scalars
+    (the NTTG labels and the sparse-reward TD targets keep them near ``[0, 1]``);
+    ``output="sigmoid"`` squashes each head into ``(0, 1)``, the range of the progress labels
+    and of the sparse-reward return, so the conservative term can push unsupported states
+    down to "no progress" but not below it.
 
     Args:
         state_dim: state / proprio dimension.
@@ -184,6 +187,7 @@ class ProxyValue(nn.Module):
         instruction_dim: instruction-embedding dimension (0: unconditioned; see
             :class:`InstructionEmbedding`).
         image_size: camera resolution (pixel modes).
+        output: ``"linear"`` or ``"sigmoid"`` heads (see above).
 
     Examples:
         >>> net = ProxyValue(5, hidden=(16,), latent_dim=8)
@@ -193,11 +197,16 @@ class ProxyValue(nn.Module):
     """
 
     def __init__(self, state_dim: int, *, obs_mode: ObsMode = "state", hidden: Sequence[int] = (256, 256),
-                 latent_dim: int = 128, instruction_dim: int = 0, image_size: int = 128):
+                 latent_dim: int = 128, instruction_dim: int = 0, image_size: int = 128,
+                 output: Literal["linear", "sigmoid"] = "linear"):
         super().__init__()
+        if output not in ("linear", "sigmoid"):
+            raise ValueError(f"ProxyValue output must be 'linear' or 'sigmoid', got {output!r}")
         self.hparams: dict[str, Any] = {
             "state_dim": int(state_dim), "obs_mode": obs_mode, "hidden": [int(h) for h in hidden],
-            "latent_dim": int(latent_dim), "instruction_dim": int(instruction_dim), "image_size": int(image_size)}
+            "latent_dim": int(latent_dim), "instruction_dim": int(instruction_dim), "image_size": int(image_size),
+            "output": output}
+        self._squash = output == "sigmoid"
         self.encoder = ValueEncoder(state_dim, obs_mode=obs_mode, hidden=hidden, latent_dim=latent_dim,
                                     instruction_dim=instruction_dim, image_size=image_size)
         self.heads = nn.ModuleList(mlp(latent_dim, (latent_dim,), 1) for _ in range(2))
@@ -205,7 +214,10 @@ class ProxyValue(nn.Module):
     def forward(self, *obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The twin heads ``(V1, V2)``, each ``[..., 1]``."""
         z = self.encoder(*obs)
-        return self.heads[0](z), self.heads[1](z)
+        v1, v2 = self.heads[0](z), self.heads[1](z)
+        if self._squash:
+            return torch.sigmoid(v1), torch.sigmoid(v2)
+        return v1, v2
 
     def value(self, *obs: torch.Tensor) -> torch.Tensor:
         """``V = min(V1, V2)``, ``[..., 1]``."""

@@ -180,7 +180,12 @@ class TargetConfig:
         K: TVR window and history length (Eq. 5, Eq. 6: 8).
         eps: expected progress rate of Eq. (5) (0.005).
         gamma_r: trend discount of Eq. (5) (0.9).
-        mining: the trigger-label mining thresholds.
+        mining: the trigger-label mining thresholds. The default mines on the RUNNING
+            min-max normalized value (``MiningConfig(scope="running")``), not the paper's
+            whole-episode normalization: the online module cannot know an episode's final
+            range, and with whole-episode labels the decline / plateau targets depend on
+            the future (measured on PickEggplant: validation F1 0.65 with whole-episode
+            labels against 0.79 with running ones; see the README).
         action_key: the action the backbone reads (the EXECUTED ``action``: the one that
             produced ``o_{t+1}``, which ``q*`` and the future latent describe).
         history_normalization: how ``value_history`` is fed: ``"running"`` (default)
@@ -195,7 +200,7 @@ class TargetConfig:
     K: int = 8
     eps: float = 0.005
     gamma_r: float = 0.9
-    mining: MiningConfig = field(default_factory=MiningConfig)
+    mining: MiningConfig = field(default_factory=lambda: MiningConfig(scope="running"))
     action_key: NestedKey = "action"
     history_normalization: Literal["running", "raw"] = "running"
     batch_size: int = 4096
@@ -346,7 +351,14 @@ class InterventionTrainConfig:
         weight_decay: AdamW weight decay.
         grad_clip: global gradient-norm clip (``0``: none).
         seed: shuffling and initialization seed.
-        eval_every: epochs between validation passes (the best validation loss is kept).
+        eval_every: epochs between validation passes.
+        select_by: which validation pass's weights are kept: ``"loss"`` (the lowest total
+            validation loss) or ``"f1"`` (the highest F1 at ``select_tau`` of the online
+            score the net is configured with, ``InterventionConfig.score``; ties: lower loss).
+            The summed loss is dominated by the regression heads and the trigger's focal
+            term swings from epoch to epoch, so the loss minimum is a poor trigger; report
+            test-split metrics next to validation ones when selecting on F1.
+        select_tau: the threshold of ``select_by="f1"`` (the online ``tau_int``).
     """
 
     epochs: int = 30
@@ -356,10 +368,24 @@ class InterventionTrainConfig:
     grad_clip: float = 1.0
     seed: int = 0
     eval_every: int = 1
+    select_by: Literal["loss", "f1"] = "f1"
+    select_tau: float = 0.5
+
+    def __post_init__(self):
+        if self.select_by not in ("loss", "f1"):
+            raise ValueError(f"InterventionTrainConfig.select_by must be 'loss' or 'f1', got {self.select_by!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serializable form."""
         return asdict(self)
+
+
+@torch.no_grad()
+def _val_f1(net: InterventionNet, data: TensorDictBase, tau: float, batch_size: int) -> float:
+    module = make_intervention_module(net)
+    key = INTERVENTION_OUT_KEYS["score"]
+    s = torch.cat([module(data[i:i + batch_size].clone(False))[key] for i in range(0, data.shape[0], batch_size)])
+    return float(binary_scores(s.reshape(-1).numpy(), data["trigger_label"].reshape(-1).numpy() > 0.5, tau)["f1"])
 
 
 @torch.no_grad()
@@ -387,8 +413,8 @@ def train_intervention(
     Args:
         net: the network (its state normalization is fit on ``train`` when ``fit_stats``).
         train: prepared training steps (:func:`prepare_intervention_data`).
-        val: prepared validation steps; when given, the weights of the lowest validation
-            loss are restored at the end.
+        val: prepared validation steps; when given, the weights of the best validation pass
+            (:attr:`InterventionTrainConfig.select_by`) are restored at the end.
         config: the optimization settings.
         loss_config: the loss weights.
         fit_stats: fit the observation standardization on ``train`` first.
@@ -416,7 +442,7 @@ def train_intervention(
     g = torch.Generator().manual_seed(cfg.seed)
     n = train.shape[0]
     history: list[dict[str, float]] = []
-    best, best_state = math.inf, None
+    best, best_state = (-math.inf, math.inf), None
     t0 = time.perf_counter()
     for epoch in range(cfg.epochs):
         net.train()
@@ -436,8 +462,13 @@ def train_intervention(
         if val is not None and ((epoch + 1) % cfg.eval_every == 0 or epoch + 1 == cfg.epochs):
             net.eval()
             rec.update({f"val_{k}": v for k, v in _val_loss(loss_fn, val, 4 * cfg.batch_size).items()})
-            if rec["val_loss"] < best:
-                best, best_state = rec["val_loss"], copy.deepcopy(net.state_dict())
+            if cfg.select_by == "f1":
+                rec["val_f1"] = _val_f1(net, val, cfg.select_tau, 4 * cfg.batch_size)
+                key = (rec["val_f1"], -rec["val_loss"])
+            else:
+                key = (-rec["val_loss"], 0.0)
+            if key > best:
+                best, best_state = key, copy.deepcopy(net.state_dict())
         rec["time"] = time.perf_counter() - t0
         history.append(rec)
         logger.info("epoch %d: %s", epoch + 1, {k: round(v, 5) for k, v in rec.items()})

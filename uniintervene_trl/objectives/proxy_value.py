@@ -34,7 +34,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
@@ -89,8 +89,8 @@ class ProxyValueLossConfig:
             ``None``: failed episodes end in a time-limit truncation and bootstrap (Eq. vf_td
             with ``d = terminated`` literally).
         label_on_failures: also regress ``V`` onto the NTTG label ``v_t = 0`` on failed
-            episodes (Appendix "Progress Labeling" labels them; Eq. vf_label averages over
-            ``D+`` only, the default).
+            episodes (default; Appendix "Progress Labeling": "failed episodes receive
+            ``v_t = 0`` throughout"; ``False``: Eq. vf_label literally, over ``D+`` only).
     """
 
     td_weight: float = 1.0
@@ -101,7 +101,7 @@ class ProxyValueLossConfig:
     beta: float = 1.0
     cql_include_self: bool = True
     failure_reward: float | None = None
-    label_on_failures: bool = False
+    label_on_failures: bool = True
 
 
 class ProxyValueLoss(nn.Module):
@@ -219,6 +219,7 @@ class ProxyValueTrainConfig:
         loss: loss weights and constants.
         hidden: encoder MLP widths.
         latent_dim: encoder latent dimension.
+        value_output: ``"linear"`` or ``"sigmoid"`` value heads (:class:`ProxyValue`).
         instruction_dim: instruction-embedding dimension (0: unconditioned; else
             :class:`InstructionEmbedding` of each episode's task instruction).
         max_epochs: epoch cap.
@@ -243,6 +244,7 @@ class ProxyValueTrainConfig:
     loss: ProxyValueLossConfig = field(default_factory=ProxyValueLossConfig)
     hidden: Sequence[int] = (256, 256)
     latent_dim: int = 128
+    value_output: Literal["linear", "sigmoid"] = "sigmoid"
     instruction_dim: int = 0
     max_epochs: int = 60
     warmup_epochs: int = 5
@@ -343,7 +345,7 @@ def train_proxy_value(dataset: RolloutDataset, config: ProxyValueTrainConfig | N
     train = dataset.split("train")
     state_dim = int(train.get("observation").shape[-1])
     net = ProxyValue(state_dim, obs_mode=obs_mode, hidden=cfg.hidden, latent_dim=cfg.latent_dim,
-                     instruction_dim=cfg.instruction_dim, image_size=image_size)
+                     instruction_dim=cfg.instruction_dim, image_size=image_size, output=cfg.value_output)
     if cfg.normalize_obs:
         net.encoder.set_normalization(*_state_stats(dataset))
     in_keys = value_in_keys(obs_mode, instruction=cfg.instruction_dim > 0)
