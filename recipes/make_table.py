@@ -4,6 +4,12 @@
 
 ``--curves DIR`` also writes learning curves (training success, IR, evaluation SR vs env steps)
 of every ``<runs>/<method>/<task>`` to ``DIR/<method>_<task>.png``.
+
+    python recipes/make_table.py --critic --runs runs --out runs/critic.md
+
+``--critic`` writes the value-risk critic table instead (``<runs>/value/<task>/quality.json``
+and ``<runs>/intervention/<task>/metrics.json``, see ``recipes/train_value.py`` and
+``recipes/train_intervention.py``).
 """
 
 from __future__ import annotations
@@ -12,7 +18,7 @@ import argparse
 import glob
 import os
 
-from uniintervene_trl.metrics import TASK_ORDER, format_table1
+from uniintervene_trl.metrics import TASK_ORDER, format_critic_table, format_table1
 
 
 def main() -> None:
@@ -21,8 +27,12 @@ def main() -> None:
     p.add_argument("--methods", nargs="+", default=["bc", "hil_serl"])
     p.add_argument("--out", default=None)
     p.add_argument("--curves", default=None, help="folder for learning-curve PNGs")
+    p.add_argument("--critic", action="store_true", help="the value-risk critic table instead of Table 1")
     args = p.parse_args()
-    table = format_table1(args.runs, args.methods)
+    if args.critic:
+        table = format_critic_table(os.path.join(args.runs, "value"), os.path.join(args.runs, "intervention"))
+    else:
+        table = format_table1(args.runs, args.methods)
     print(table)
     if args.out:
         with open(args.out, "w") as f:

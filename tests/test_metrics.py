@@ -39,3 +39,31 @@ def test_aggregate_and_table(tmp_path):
     row = [line for line in table.splitlines() if line.startswith("| HIL-SERL |")][0]
     assert "90* / 90" in row and "10.0 / 28.7" in row  # * = fewer than 3 seeds
     assert PAPER_TABLE1["uniintervene"]["RAMInsertion"] == (95, 12.1)
+
+
+def test_format_critic_table(tmp_path):
+    import json
+
+    from uniintervene_trl.metrics import format_critic_table
+
+    q = {"mean_value_success": 0.6, "mean_value_failure": 0.1, "separation": 0.5, "spearman_progress": 0.81,
+         "spearman_progress_success": 0.9}
+
+    def variant(f1_trigger, f1_risk=0.1):
+        timing = {"detection_rate": 0.9, "median_delay": 7.0, "false_triggers_per_100": 0.25}
+        split = {"q_loss": 0.004, "scores": {"trigger": {"f1": f1_trigger, "auroc": 0.95, "timing": timing},
+                                             "risk": {"f1": f1_risk, "auroc": 0.6, "timing": timing}}}
+        return {"chosen_score": "trigger", "val": split, "test": split}
+
+    (tmp_path / "value" / "PickEggplant").mkdir(parents=True)
+    (tmp_path / "value" / "PickEggplant" / "quality.json").write_text(json.dumps(q))
+    (tmp_path / "intervention" / "PickEggplant").mkdir(parents=True)
+    metrics = {"variants": {"full": variant(0.9), "future": variant(0.8), "tvr": variant(0.5)}}
+    (tmp_path / "intervention" / "PickEggplant" / "metrics.json").write_text(json.dumps(metrics))
+    table = format_critic_table(str(tmp_path / "value"), str(tmp_path / "intervention"))
+    lines = table.splitlines()
+    assert len(lines) == 3  # header, rule, the one task present
+    row = lines[2]
+    assert row.startswith("| PickEggplant | 0.60 / 0.10 | 0.50 | 0.81 / 0.90 |")
+    assert "0.900 / 0.800 / -- / 0.500" in row  # the chosen score's F1; a missing ablation shows --
+    assert "90%, 7, 0.25" in row and "0.0040" in row

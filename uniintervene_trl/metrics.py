@@ -265,3 +265,68 @@ def choose_online_score(f1_by_score: dict[str, float], default: str = "risk") ->
         if f1 == f1 and f1 > best_f1:
             best, best_f1 = name, f1
     return best
+
+
+# ------------------------------------------------------------------------------ critic table
+__all__ += ["PAPER_TABLE2", "format_critic_table"]
+
+#: Table 2 of the paper (offline columns, PickEggplant + RAMInsertion): variant -> (Q-loss, F1)
+PAPER_TABLE2: dict[str, tuple[float | None, float]] = {
+    "full": (0.004, 0.882), "future": (0.005, 0.878), "value": (None, 0.845), "tvr": (0.004, 0.832)}
+
+
+def _read_json(path: str) -> dict | None:
+    if not os.path.isfile(path):
+        return None
+    with open(path) as f:
+        return json.load(f)
+
+
+def format_critic_table(value_root: str, intervention_root: str, tasks: Sequence[str] = TASK_ORDER) -> str:
+    """Markdown table of the value-risk critic per task, from the recipes' JSON outputs.
+
+    Reads ``<value_root>/<task>/quality.json`` (``recipes/train_value.py``) and
+    ``<intervention_root>/<task>/metrics.json`` (``recipes/train_intervention.py
+    --ablation all``); tasks with neither are left out. Columns: mean value on successful /
+    failed validation episodes and their difference (target >= 0.3), Spearman rank
+    correlation of V with the true progress over all validation steps and over successful
+    episodes only (target >= 0.8), validation F1 at tau = 0.5 of the chosen online score for
+    the full module and each ablation (target >= 0.85, full >= ablations; the paper's Table 2
+    is 0.882 / 0.878 / 0.845 / 0.832), the full module's test F1, AUROC, Q-loss, and the
+    trigger timing on injected stalls (detection rate, median delay in steps, false
+    triggers per 100 productive steps).
+    """
+    head = ("| Task | V succ / fail | separation | Spearman all / succ | F1 full / w/o future / w/o value / w/o TVR (val)"
+            " | F1 full (test) | AUROC | Q-loss | detected, median delay, false / 100 |")
+    rows = [head, "|" + "---|" * (head.count("|") - 1)]
+    for task in tasks:
+        q = _read_json(os.path.join(value_root, task, "quality.json"))
+        m = _read_json(os.path.join(intervention_root, task, "metrics.json"))
+        if q is None and m is None:
+            continue
+        cells = [task]
+        if q is not None:
+            cells += [f"{q['mean_value_success']:.2f} / {q['mean_value_failure']:.2f}", f"{q['separation']:.2f}",
+                      f"{q['spearman_progress']:.2f} / {q['spearman_progress_success']:.2f}"]
+        else:
+            cells += ["--"] * 3
+        variants = (m or {}).get("variants", {})
+
+        def f1(name: str, split: str = "val") -> str:
+            v = variants.get(name)
+            if not v or not v.get(split):
+                return "--"
+            return f"{v[split]['scores'][v['chosen_score']]['f1']:.3f}"
+
+        cells.append(" / ".join(f1(n) for n in ("full", "future", "value", "tvr")))
+        cells.append(f1("full", "test"))
+        full = variants.get("full")
+        if full and full.get("val"):
+            s = full["val"]["scores"][full["chosen_score"]]
+            t = s["timing"]
+            cells += [f"{s['auroc']:.3f}", f"{full['val']['q_loss']:.4f}",
+                      f"{t['detection_rate']:.0%}, {t['median_delay']:.0f}, {t['false_triggers_per_100']:.2f}"]
+        else:
+            cells += ["--"] * 3
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
