@@ -312,7 +312,7 @@ def format_critic_table(value_root: str, intervention_root: str, tasks: Sequence
             cells += ["--"] * 3
         variants = (m or {}).get("variants", {})
 
-        def f1(name: str, split: str = "val") -> str:
+        def f1(name: str, split: str = "val", variants: dict = variants) -> str:
             v = variants.get(name)
             if not v or not v.get(split):
                 return "--"
