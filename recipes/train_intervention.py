@@ -29,6 +29,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from uniintervene_trl.data import (  # noqa: E402
+    MiningConfig,
     RolloutDataset,
     label_agreement,
     label_statistics,
@@ -89,6 +90,9 @@ def main() -> None:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--ablation", default="none", choices=["none", "future", "value", "tvr", "all"],
                    help="train one ablation (Table 2), or 'all': the full module and every ablation")
+    p.add_argument("--label-scope", default="running", choices=["running", "episode"],
+                   help="min-max range the trigger labels are mined on: causal running range (default) or the "
+                        "whole episode (the paper's offline labels)")
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--lr", type=float, default=3e-4)
@@ -107,7 +111,7 @@ def main() -> None:
     ds = RolloutDataset(args.rollouts)
     logging.info("dataset: %s", ds.summary())
     t0 = time.perf_counter()
-    targets = TargetConfig()
+    targets = TargetConfig(mining=MiningConfig(scope=args.label_scope))
     data = {}
     for split in ("train", "val", "test"):
         eps = ds.episodes(split)

@@ -29,3 +29,13 @@ def test_quickstart_gymnasium_runs():
     namespace: dict = {}
     exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
     assert namespace["info"]["intervener"] in (0, 2)
+
+
+def test_quickstart_critic_runs():
+    code = _blocks()[2]
+    assert "make_intervention_module" in code
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
+    td = namespace["td"]
+    assert td["intervention_score"].shape == (30, 1) and namespace["trigger"].dtype == __import__("torch").bool
+    assert {"q_future", "risk", "future_latent"} <= set(td.keys())
