@@ -28,9 +28,12 @@ def main() -> None:
     p.add_argument("--out", default=None)
     p.add_argument("--curves", default=None, help="folder for learning-curve PNGs")
     p.add_argument("--critic", action="store_true", help="the value-risk critic table instead of Table 1")
+    p.add_argument("--intervention-dirs", nargs="+", default=None,
+                   help="with --critic: intervention roots, one per training seed (default <runs>/intervention)")
     args = p.parse_args()
     if args.critic:
-        table = format_critic_table(os.path.join(args.runs, "value"), os.path.join(args.runs, "intervention"))
+        table = format_critic_table(os.path.join(args.runs, "value"),
+                                    args.intervention_dirs or [os.path.join(args.runs, "intervention")])
     else:
         table = format_table1(args.runs, args.methods)
     print(table)

@@ -67,3 +67,20 @@ def test_format_critic_table(tmp_path):
     assert row.startswith("| PickEggplant | 0.60 / 0.10 | 0.50 | 0.81 / 0.90 |")
     assert "0.900 / 0.800 / -- / 0.500" in row  # the chosen score's F1; a missing ablation shows --
     assert "90%, 7, 0.25" in row and "0.0040" in row
+
+
+def test_format_critic_table_over_seeds(tmp_path):
+    import json
+
+    from uniintervene_trl.metrics import format_critic_table
+
+    timing = {"detection_rate": 1.0, "median_delay": 5.0, "false_triggers_per_100": 0.0}
+    for seed, f1 in ((0, 0.8), (1, 0.9)):
+        d = tmp_path / f"int{seed}" / "RAMInsertion"
+        d.mkdir(parents=True)
+        split = {"q_loss": 0.01, "scores": {"trigger": {"f1": f1, "auroc": 0.9, "timing": timing}}}
+        d.joinpath("metrics.json").write_text(json.dumps(
+            {"variants": {"full": {"chosen_score": "trigger", "val": split, "test": split}}}))
+    table = format_critic_table(str(tmp_path / "none"), [str(tmp_path / "int0"), str(tmp_path / "int1")])
+    row = table.splitlines()[2]
+    assert row.startswith("| RAMInsertion | -- | -- | -- | 0.850 +- 0.050 / -- / -- / -- (n=2) | 0.850 +- 0.050 |")

@@ -282,27 +282,31 @@ def _read_json(path: str) -> dict | None:
         return json.load(f)
 
 
-def format_critic_table(value_root: str, intervention_root: str, tasks: Sequence[str] = TASK_ORDER) -> str:
+def format_critic_table(value_root: str, intervention_root: str | Sequence[str],
+                        tasks: Sequence[str] = TASK_ORDER) -> str:
     """Markdown table of the value-risk critic per task, from the recipes' JSON outputs.
 
     Reads ``<value_root>/<task>/quality.json`` (``recipes/train_value.py``) and
-    ``<intervention_root>/<task>/metrics.json`` (``recipes/train_intervention.py
-    --ablation all``); tasks with neither are left out. Columns: mean value on successful /
-    failed validation episodes and their difference (target >= 0.3), Spearman rank
-    correlation of V with the true progress over all validation steps and over successful
-    episodes only (target >= 0.8), validation F1 at tau = 0.5 of the chosen online score for
-    the full module and each ablation (target >= 0.85, full >= ablations; the paper's Table 2
-    is 0.882 / 0.878 / 0.845 / 0.832), the full module's test F1, AUROC, Q-loss, and the
-    trigger timing on injected stalls (detection rate, median delay in steps, false
-    triggers per 100 productive steps).
+    ``<root>/<task>/metrics.json`` (``recipes/train_intervention.py --ablation all``) for each
+    intervention root (one per training seed); tasks with neither are left out. Columns:
+    mean value on successful / failed validation episodes and their difference (target
+    >= 0.3), Spearman rank correlation of V with the true progress over all validation steps
+    and over successful episodes only (target >= 0.8), validation F1 at tau = 0.5 of the
+    chosen online score for the full module and each ablation (target >= 0.85, full >=
+    ablations; the paper's Table 2 is 0.882 / 0.878 / 0.845 / 0.832), the full module's test
+    F1, AUROC, Q-loss, and the trigger timing on injected stalls (detection rate, median
+    delay in steps, false triggers per 100 productive steps). With several roots the F1
+    cells are means over the seeds that have the task (``+- std`` and ``n`` seeds), the
+    other module columns come from the first root.
     """
+    roots = [intervention_root] if isinstance(intervention_root, str) else list(intervention_root)
     head = ("| Task | V succ / fail | separation | Spearman all / succ | F1 full / w/o future / w/o value / w/o TVR (val)"
             " | F1 full (test) | AUROC | Q-loss | detected, median delay, false / 100 |")
     rows = [head, "|" + "---|" * (head.count("|") - 1)]
     for task in tasks:
         q = _read_json(os.path.join(value_root, task, "quality.json"))
-        m = _read_json(os.path.join(intervention_root, task, "metrics.json"))
-        if q is None and m is None:
+        runs = [m for m in (_read_json(os.path.join(r, task, "metrics.json")) for r in roots) if m is not None]
+        if q is None and not runs:
             continue
         cells = [task]
         if q is not None:
@@ -310,17 +314,18 @@ def format_critic_table(value_root: str, intervention_root: str, tasks: Sequence
                       f"{q['spearman_progress']:.2f} / {q['spearman_progress_success']:.2f}"]
         else:
             cells += ["--"] * 3
-        variants = (m or {}).get("variants", {})
 
-        def f1(name: str, split: str = "val", variants: dict = variants) -> str:
-            v = variants.get(name)
-            if not v or not v.get(split):
+        def f1(name: str, split: str = "val", runs: list = runs) -> str:
+            vals = [v[split]["scores"][v["chosen_score"]]["f1"] for v in
+                    (m.get("variants", {}).get(name) for m in runs) if v and v.get(split)]
+            if not vals:
                 return "--"
-            return f"{v[split]['scores'][v['chosen_score']]['f1']:.3f}"
+            return f"{np.mean(vals):.3f}" if len(vals) == 1 else f"{np.mean(vals):.3f} +- {np.std(vals):.3f}"
 
-        cells.append(" / ".join(f1(n) for n in ("full", "future", "value", "tvr")))
+        cells.append(" / ".join(f1(n) for n in ("full", "future", "value", "tvr")) + (
+            f" (n={len(runs)})" if len(runs) > 1 else ""))
         cells.append(f1("full", "test"))
-        full = variants.get("full")
+        full = runs[0].get("variants", {}).get("full") if runs else None
         if full and full.get("val"):
             s = full["val"]["scores"][full["chosen_score"]]
             t = s["timing"]

@@ -184,8 +184,9 @@ class TargetConfig:
             min-max normalized value (``MiningConfig(scope="running")``), not the paper's
             whole-episode normalization: the online module cannot know an episode's final
             range, and with whole-episode labels the decline / plateau targets depend on
-            the future (measured on PickEggplant: validation F1 0.65 with whole-episode
-            labels against 0.79 with running ones; see the README).
+            the future (measured on PickEggplant, 400 generated episodes: validation F1 of
+            the full module 0.65 with whole-episode labels against 0.92 with running ones;
+            see the README).
         action_key: the action the backbone reads (the EXECUTED ``action``: the one that
             produced ``o_{t+1}``, which ``q*`` and the future latent describe).
         history_normalization: how ``value_history`` is fed: ``"running"`` (default)
