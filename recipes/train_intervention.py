@@ -25,16 +25,9 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from uniintervene_trl.data import (  # noqa: E402
-    MiningConfig,
-    RolloutDataset,
-    label_agreement,
-    label_statistics,
-    stagnation_ground_truth,
-)
+from uniintervene_trl.data import MiningConfig, RolloutDataset  # noqa: E402
 from uniintervene_trl.modules import (  # noqa: E402
     InstructionEmbedding,
     InterventionConfig,
@@ -50,6 +43,7 @@ from uniintervene_trl.objectives import (  # noqa: E402
     evaluate_intervention,
     prepare_intervention_data,
     train_intervention,
+    trigger_label_report,
 )
 
 VARIANTS = {"full": {}, "future": {"future": False}, "value": {"value": False}, "tvr": {"tvr": False}}
@@ -63,24 +57,6 @@ def _json_safe(x):
     if isinstance(x, float) and x != x:
         return None
     return x
-
-
-def label_report(data) -> dict:
-    """Mined-label statistics of prepared steps and their agreement with the true stagnation.
-
-    The truth (simulation only) is :func:`~uniintervene_trl.data.stagnation_ground_truth`:
-    privileged progress rising less than 0.02 over 8 steps, or a human takeover.
-    """
-    ep = data["episode_id"].reshape(-1).numpy()
-    splits = np.split(np.arange(ep.size), np.flatnonzero(np.diff(ep)) + 1)
-    rules = [data["trigger_rule"].reshape(-1).numpy()[i] for i in splits]
-    mined = [r != 0 for r in rules]
-    truth = [stagnation_ground_truth(data["progress"].reshape(-1).numpy()[i],
-                                     data["intervener"].reshape(-1).numpy()[i],
-                                     done=data["done"].reshape(-1).numpy()[i]) for i in splits]
-    return {"statistics": label_statistics(rules), "true_stagnation_rate": float(np.concatenate(truth).mean()),
-            "agreement": label_agreement(mined, truth)._asdict(),
-            "agreement_tol2": label_agreement(mined, truth, tolerance=2)._asdict()}
 
 
 def main() -> None:
@@ -131,7 +107,7 @@ def main() -> None:
     summary = {"rollouts": args.rollouts, "value": args.value, "train": train_cfg.to_dict(),
                "targets": {k: (dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v)
                            for k, v in dataclasses.asdict(targets).items()},
-               "prep_seconds": prep_s, "labels": {k: label_report(v) for k, v in data.items()}, "variants": {}}
+               "prep_seconds": prep_s, "labels": {k: trigger_label_report(v) for k, v in data.items()}, "variants": {}}
     logging.info("labels (val): %s", summary["labels"].get("val"))
     state_dim = int(data["train"]["observation"].shape[-1])
     action_dim = int(data["train"]["action"].shape[-1])

@@ -282,6 +282,15 @@ def _read_json(path: str) -> dict | None:
         return json.load(f)
 
 
+def _mean_f1(runs: Sequence[dict], variant: str, split: str = "val") -> str:
+    """F1 of the chosen score of ``variant`` over intervention metrics of several seeds: ``mean [+- std]``."""
+    vals = [v[split]["scores"][v["chosen_score"]]["f1"]
+            for v in (m.get("variants", {}).get(variant) for m in runs) if v and v.get(split)]
+    if not vals:
+        return "--"
+    return f"{np.mean(vals):.3f}" if len(vals) == 1 else f"{np.mean(vals):.3f} +- {np.std(vals):.3f}"
+
+
 def format_critic_table(value_root: str, intervention_root: str | Sequence[str],
                         tasks: Sequence[str] = TASK_ORDER) -> str:
     """Markdown table of the value-risk critic per task, from the recipes' JSON outputs.
@@ -314,17 +323,9 @@ def format_critic_table(value_root: str, intervention_root: str | Sequence[str],
                       f"{q['spearman_progress']:.2f} / {q['spearman_progress_success']:.2f}"]
         else:
             cells += ["--"] * 3
-
-        def f1(name: str, split: str = "val", runs: list = runs) -> str:
-            vals = [v[split]["scores"][v["chosen_score"]]["f1"] for v in
-                    (m.get("variants", {}).get(name) for m in runs) if v and v.get(split)]
-            if not vals:
-                return "--"
-            return f"{np.mean(vals):.3f}" if len(vals) == 1 else f"{np.mean(vals):.3f} +- {np.std(vals):.3f}"
-
-        cells.append(" / ".join(f1(n) for n in ("full", "future", "value", "tvr")) + (
+        cells.append(" / ".join(_mean_f1(runs, n) for n in ("full", "future", "value", "tvr")) + (
             f" (n={len(runs)})" if len(runs) > 1 else ""))
-        cells.append(f1("full", "test"))
+        cells.append(_mean_f1(runs, "full", "test"))
         full = runs[0].get("variants", {}).get("full") if runs else None
         if full and full.get("val"):
             s = full["val"]["scores"][full["chosen_score"]]

@@ -43,6 +43,7 @@ __all__ = [
     "mine_trigger_labels",
     "minmax_normalize",
     "nttg_labels",
+    "running_minmax",
     "stagnation_ground_truth",
     "temporal_value_risk",
     "value_history",
@@ -138,6 +139,31 @@ def minmax_normalize(values: Array, min_range: float = DEFAULT_MIN_RANGE) -> Arr
     vmin = values.min(-1, keepdims=True)
     span = np.maximum(values.max(-1, keepdims=True) - vmin, min_range)
     return (values - vmin) / span
+
+
+def running_minmax(values: Array, min_range: float = DEFAULT_MIN_RANGE) -> tuple[Array, Array]:
+    """The causal normalization range of one episode: ``(min_{s<=t} V_s, max(max_{s<=t} V_s - min, min_range))``.
+
+    ``(V - lo_t) / span_t`` is the online stand-in of :func:`minmax_normalize` (which needs the
+    whole episode): the mining rules with ``MiningConfig(scope="running")`` and the value
+    history fed to the intervention module both use it.
+
+    Args:
+        values: ``[T]`` values of one episode (numpy or torch).
+        min_range: the smallest span (must be > 0).
+
+    Examples:
+        >>> lo, span = running_minmax(np.array([0.2, 0.4, 0.3]))
+        >>> lo.tolist(), span.round(2).tolist()
+        ([0.2, 0.2, 0.2], [0.1, 0.2, 0.2])
+    """
+    if min_range <= 0:
+        raise ValueError(f"min_range must be > 0, got {min_range}")
+    if isinstance(values, torch.Tensor):
+        lo = torch.cummin(values, 0).values
+        return lo, (torch.cummax(values, 0).values - lo).clamp_min(min_range)
+    lo = np.minimum.accumulate(values)
+    return lo, np.maximum(np.maximum.accumulate(values) - lo, min_range)
 
 
 def temporal_value_risk(
@@ -391,8 +417,7 @@ def mine_trigger_labels(values, config: MiningConfig | None = None):
         if not cfg.normalize:
             lo, span = np.zeros_like(v), np.ones_like(v)
         elif cfg.scope == "running":
-            lo = np.minimum.accumulate(v)
-            span = np.maximum(np.maximum.accumulate(v) - lo, cfg.min_range)
+            lo, span = running_minmax(v, cfg.min_range)
         else:
             lo = np.full_like(v, v.min())
             span = np.full_like(v, max(v.max() - v.min(), cfg.min_range))

@@ -15,6 +15,7 @@ from .intervention import (
     prepare_intervention_data,
     running_normalize_history,
     train_intervention,
+    trigger_label_report,
 )
 from .losses import binary_focal_loss, reduce_loss
 from .proxy_value import (
@@ -59,4 +60,5 @@ __all__ = [
     "prepare_intervention_data",
     "running_normalize_history",
     "train_intervention",
+    "trigger_label_report",
 ]

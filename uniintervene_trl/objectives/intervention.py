@@ -37,7 +37,14 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from ..data.labels import MiningConfig, add_trigger_targets, stagnation_ground_truth
+from ..data.labels import (
+    MiningConfig,
+    add_trigger_targets,
+    label_agreement,
+    label_statistics,
+    running_minmax,
+    stagnation_ground_truth,
+)
 from ..metrics import auroc, binary_scores, choose_online_score, q_loss, trigger_timing
 from ..modules.intervention import INTERVENTION_OUT_KEYS, InterventionNet, make_intervention_module
 from .losses import binary_focal_loss
@@ -54,6 +61,7 @@ __all__ = [
     "prepare_intervention_data",
     "running_normalize_history",
     "train_intervention",
+    "trigger_label_report",
 ]
 
 logger = logging.getLogger(__name__)
@@ -152,8 +160,11 @@ class InterventionLoss(nn.Module):
         self.target_keys = {**INTERVENTION_TARGET_KEYS, **(target_keys or {})}
 
     def forward(self, batch: TensorDictBase) -> TensorDict:
+        return self.loss_terms(self.module(batch.clone(False)))
+
+    def loss_terms(self, td: TensorDictBase) -> TensorDict:
+        """The loss of a batch the module has already run on (its outputs and the targets)."""
         c, ok, tk = self.config, self.out_keys, self.target_keys
-        td = self.module(batch.clone(False))
         terms: dict[str, torch.Tensor] = {}
         keys = set(td.keys(True, True))
         if ok["future"] in keys:
@@ -320,9 +331,8 @@ def running_normalize_history(history: torch.Tensor, values: torch.Tensor, min_r
         >>> running_normalize_history(torch.stack([v, v, v]), v)[1]
         tensor([0.0000, 1.0000, 0.5000])
     """
-    lo = torch.cummin(values, 0).values[:, None]
-    hi = torch.cummax(values, 0).values[:, None]
-    return (history - lo) / (hi - lo).clamp_min(min_range)
+    lo, span = running_minmax(values, min_range)
+    return (history - lo[:, None]) / span[:, None]
 
 
 def fit_normalization(net: InterventionNet, data: TensorDictBase, key: NestedKey = "observation") -> None:
@@ -382,22 +392,22 @@ class InterventionTrainConfig:
 
 
 @torch.no_grad()
-def _val_f1(net: InterventionNet, data: TensorDictBase, tau: float, batch_size: int) -> float:
-    module = make_intervention_module(net)
-    key = INTERVENTION_OUT_KEYS["score"]
-    s = torch.cat([module(data[i:i + batch_size].clone(False))[key] for i in range(0, data.shape[0], batch_size)])
-    return float(binary_scores(s.reshape(-1).numpy(), data["trigger_label"].reshape(-1).numpy() > 0.5, tau)["f1"])
-
-
-@torch.no_grad()
-def _val_loss(loss_fn: InterventionLoss, data: TensorDictBase, batch_size: int) -> dict[str, float]:
+def _val_pass(loss_fn: InterventionLoss, data: TensorDictBase, batch_size: int,
+              tau: float | None = None) -> dict[str, float]:
+    """Mean validation loss terms and, with ``tau``, the F1 of the online score: one forward pass."""
     sums: dict[str, float] = {}
+    scores = []
     n = data.shape[0]
     for i in range(0, n, batch_size):
-        b = data[i:i + batch_size]
-        for k, v in loss_fn(b).items():
-            sums[k] = sums.get(k, 0.0) + float(v) * b.shape[0]
-    return {k: v / n for k, v in sums.items()}
+        td = loss_fn.module(data[i:i + batch_size].clone(False))
+        for k, v in loss_fn.loss_terms(td).items():
+            sums[k] = sums.get(k, 0.0) + float(v) * td.shape[0]
+        scores.append(td[loss_fn.out_keys["score"]])
+    out = {k: v / n for k, v in sums.items()}
+    if tau is not None:
+        s = torch.cat(scores).reshape(-1).numpy()
+        out["f1"] = float(binary_scores(s, data["trigger_label"].reshape(-1).numpy() > 0.5, tau)["f1"])
+    return out
 
 
 def train_intervention(
@@ -462,9 +472,9 @@ def train_intervention(
         rec: dict[str, float] = {"epoch": epoch + 1, "train_loss": total / max(seen, 1)}
         if val is not None and ((epoch + 1) % cfg.eval_every == 0 or epoch + 1 == cfg.epochs):
             net.eval()
-            rec.update({f"val_{k}": v for k, v in _val_loss(loss_fn, val, 4 * cfg.batch_size).items()})
+            tau = cfg.select_tau if cfg.select_by == "f1" else None
+            rec.update({f"val_{k}": v for k, v in _val_pass(loss_fn, val, 4 * cfg.batch_size, tau).items()})
             if cfg.select_by == "f1":
-                rec["val_f1"] = _val_f1(net, val, cfg.select_tau, 4 * cfg.batch_size)
                 key = (rec["val_f1"], -rec["val_loss"])
             else:
                 key = (-rec["val_loss"], 0.0)
@@ -477,6 +487,54 @@ def train_intervention(
         net.load_state_dict(best_state)
     net.eval()
     return history
+
+
+def _episode_slices(data: TensorDictBase) -> list[np.ndarray]:
+    """Row indices of each episode of prepared steps (consecutive ``episode_id`` runs; one episode without it)."""
+    n = data.shape[0]
+    ep = data["episode_id"].reshape(-1).numpy() if "episode_id" in data.keys() else np.zeros(n, dtype=np.int64)
+    return np.split(np.arange(n), np.flatnonzero(np.diff(ep)) + 1)
+
+
+def _true_stagnation(episode: TensorDictBase, window: int, min_rise: float) -> np.ndarray:
+    """:func:`~uniintervene_trl.data.labels.stagnation_ground_truth` of one prepared episode (all False without progress)."""
+    if "progress" not in episode.keys():
+        return np.zeros(episode.shape[0], dtype=bool)
+    keys = episode.keys()
+    return stagnation_ground_truth(
+        episode["progress"].reshape(-1).numpy(),
+        episode["intervener"].reshape(-1).numpy() if "intervener" in keys else None,
+        window, min_rise, done=episode["done"].reshape(-1).numpy() if "done" in keys else None)
+
+
+def trigger_label_report(data: TensorDictBase, *, stagnation_window: int = 8,
+                         stagnation_min_rise: float = 0.02) -> dict[str, Any]:
+    """Mined-label statistics of prepared steps and their agreement with the true stagnation.
+
+    The truth (simulation only) is :func:`~uniintervene_trl.data.labels.stagnation_ground_truth`:
+    privileged progress rising less than ``stagnation_min_rise`` over ``stagnation_window``
+    steps, or a human takeover.
+
+    Returns:
+        ``{"statistics"`` (:func:`~uniintervene_trl.data.labels.label_statistics`),
+        ``"true_stagnation_rate"``, ``"agreement"`` and ``"agreement_tol2"`` (precision,
+        recall, F1 step-wise and with a 2-step tolerance)``}``.
+
+    Examples:
+        >>> from uniintervene_trl.data.rollouts import _toy_episodes
+        >>> data = prepare_intervention_data(_toy_episodes([12, 10], [True, False])[0],
+        ...                                  lambda o: o[:, :1] / 12, lambda o: o)
+        >>> sorted(trigger_label_report(data))
+        ['agreement', 'agreement_tol2', 'statistics', 'true_stagnation_rate']
+    """
+    splits = _episode_slices(data)
+    rules = data["trigger_rule"].reshape(-1).numpy()
+    rules = [rules[i] for i in splits]
+    mined = [r != 0 for r in rules]
+    truth = [_true_stagnation(data[torch.as_tensor(i)], stagnation_window, stagnation_min_rise) for i in splits]
+    return {"statistics": label_statistics(rules), "true_stagnation_rate": float(np.concatenate(truth).mean()),
+            "agreement": label_agreement(mined, truth)._asdict(),
+            "agreement_tol2": label_agreement(mined, truth, tolerance=2)._asdict()}
 
 
 @torch.no_grad()
@@ -524,25 +582,17 @@ def evaluate_intervention(
     beta = (loss_config or InterventionLossConfig()).beta
     result: dict[str, Any] = {
         "steps": n, "positive_rate": float(labels.mean()) if n else float("nan"),
-        "losses": _val_loss(loss_fn, data, batch_size),
+        "losses": {k: float(v) for k, v in loss_fn.loss_terms(pred).items()},
         "q_loss": q_loss(pred[ok["q_heads"]].numpy(), data["q_target"].numpy(), beta)
         if ok["q_heads"] in pred.keys() else float("nan"),
     }
     candidates = {"risk": torch.sigmoid(pred[ok["risk"]]).reshape(-1).numpy(),
                   "trigger": pred[ok["trigger_score"]].reshape(-1).numpy()}
-    ep_ids = data["episode_id"].reshape(-1).numpy() if "episode_id" in data.keys() else np.zeros(n, dtype=np.int64)
-    bounds = np.flatnonzero(np.diff(ep_ids)) + 1
-    splits = np.split(np.arange(n), bounds)
+    splits = _episode_slices(data)
     stalled, productive = [], []
     for idx in splits:
         sub = data[torch.as_tensor(idx)]
-        truth = np.zeros(idx.size, dtype=bool)
-        if "progress" in sub.keys():
-            truth = stagnation_ground_truth(
-                sub["progress"].reshape(-1).numpy(),
-                sub["intervener"].reshape(-1).numpy() if "intervener" in sub.keys() else None,
-                stagnation_window, stagnation_min_rise,
-                done=sub["done"].reshape(-1).numpy() if "done" in sub.keys() else None)
+        truth = _true_stagnation(sub, stagnation_window, stagnation_min_rise)
         if "perturbation" in sub.keys():
             pert = sub["perturbation"].reshape(-1).numpy() != 0
             stalled.append(pert)

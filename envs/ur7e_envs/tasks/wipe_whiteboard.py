@@ -247,13 +247,17 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
         self._fn_adr = int(s.adr[0])  # world x component of the net force = normal force
         self._cleared = np.zeros(len(self._marker_gids), dtype=bool)
         self._region_c = np.array([BOARD_X, 0.0, 0.24])
+        self._start_pose: tuple[np.ndarray, np.ndarray] = (np.zeros(3), np.eye(3))
+        self._clear_contact_state()
+
+    def _clear_contact_state(self) -> None:
+        """Per-episode force / contact / sweep bookkeeping back to its start values."""
         self._f_acc = 0.0
         self._force = 0.0
         self._max_force = 0.0
         self._had_contact = False
         self._low_steps = 0
         self._approach_best = 0.0
-        self._start_pose: tuple[np.ndarray, np.ndarray] = (np.zeros(3), np.eye(3))
         self._sweep_dir = 0
 
     # ------------------------------------------------------------------ reset
@@ -265,13 +269,7 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
         m.body_pos[self._marks_body] = self._region_c
         self._cleared[:] = False
         m.geom_rgba[self._marker_gids] = self._marker_rgba
-        self._f_acc = 0.0
-        self._force = 0.0
-        self._max_force = 0.0
-        self._had_contact = False
-        self._low_steps = 0
-        self._approach_best = 0.0
-        self._sweep_dir = 0
+        self._clear_contact_state()
         pos = np.array([rng.uniform(0.50, 0.57), cy + rng.uniform(-0.10, 0.10), rng.uniform(0.19, 0.34)])
         axis = rng.normal(size=3)
         axis /= np.linalg.norm(axis)
