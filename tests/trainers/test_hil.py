@@ -154,3 +154,17 @@ def test_new_run_refuses_an_existing_run_folder(tmp_path):
     with pytest.raises(FileExistsError, match="already holds a run"):
         HILTrainer(_cfg(total_steps=50), run)
     assert sorted(os.listdir(os.path.join(run, "episodes"))) == before
+
+
+def test_evaluate_policy_reports_progress_of_failed_episodes():
+    from tensordict.nn import TensorDictModule
+
+    from uniintervene_trl.trainers import evaluate_policy
+
+    class Still(torch.nn.Module):  # zero deflection: the arm never moves, every episode fails
+        def forward(self, obs):
+            return torch.zeros(*obs.shape[:-1], 7)
+
+    res = evaluate_policy(TensorDictModule(Still(), ["observation"], ["action"]), "Reach", episodes=2)
+    assert res["success_rate"] == 0.0 and res["episodes"] == 2
+    assert 0.0 <= res["failed_final_progress"] <= res["failed_max_progress"] <= 1.0

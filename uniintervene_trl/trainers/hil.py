@@ -154,9 +154,15 @@ def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 2
 
     Seeds ``seed_offset + i`` are never used for training (training seeds are hashed from the
     run seed and episode index). The actor acts deterministically (its mode) by default.
+
+    Returns:
+        ``success_rate``, ``mean_length``, ``episodes``, and the privileged task progress of the
+        failed episodes (``failed_max_progress``: mean of each episode's best progress;
+        ``failed_final_progress``: mean progress at the last step; ``None`` if none failed), which
+        tells a near miss from a policy that never starts the task.
     """
     env = make_env(task, obs_mode, image_size=image_size, operator=False, **(env_kwargs or {}))
-    successes, lengths = [], []
+    successes, lengths, best, final = [], [], [], []
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     try:
         for i in range(episodes):
@@ -165,10 +171,16 @@ def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 2
                 td = env.rollout(10_000, actor, break_when_any_done=True)
             successes.append(bool(td["next", "success"].any()))
             lengths.append(td.shape[-1])
+            progress = td["next", "progress"].reshape(-1)
+            if not successes[-1]:
+                best.append(float(progress.max()))
+                final.append(float(progress[-1]))
     finally:
         env.close()
     return {"success_rate": float(np.mean(successes)), "mean_length": float(np.mean(lengths)),
-            "episodes": episodes}
+            "episodes": episodes,
+            "failed_max_progress": float(np.mean(best)) if best else None,
+            "failed_final_progress": float(np.mean(final)) if final else None}
 
 
 class HILTrainer:
