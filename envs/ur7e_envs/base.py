@@ -11,8 +11,11 @@ Observation modes (``obs_mode``):
 * ``"pixels"``: ``{"pixels_scene", "pixels_wrist", "state": proprio}``;
 * ``"state+pixels"``: both cameras and the full state vector.
 
-Proprio (20 dims): TCP position (3), TCP quaternion (4, w >= 0), TCP linear velocity (3),
-TCP angular velocity (3), gripper width (1), wrist force / 10 N (3), wrist torque / 1 N m (3).
+Proprio (22 dims): TCP position (3), TCP orientation as the first two columns of its rotation
+matrix (6; the continuous 6-D representation of Zhou et al. 2019: a sign-canonicalized
+quaternion jumps between ``q`` and ``-q`` wherever its canonical component crosses zero, which
+for a tool pointing down happens every few steps), TCP linear velocity (3), TCP angular
+velocity (3), gripper width (1), wrist force / 10 N (3), wrist torque / 1 N m (3).
 
 ``info`` always carries ``success``, ``progress`` (privileged, never in the observation),
 ``sim_error``, the task's failure flags and ``instruction``. MuJoCo instability (a solver
@@ -41,7 +44,7 @@ logger = logging.getLogger(__name__)
 
 ObsMode = Literal["state", "pixels", "state+pixels"]
 OBS_MODES: tuple[str, ...] = ("state", "pixels", "state+pixels")
-PROPRIO_DIM = 20
+PROPRIO_DIM = 22
 CAMERAS = ("scene_cam", "wrist_cam")
 _SIM_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQACC,
@@ -244,12 +247,10 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
     # ----------------------------------------------------------- observation
     def _proprio(self) -> np.ndarray:
         c = self.controller
-        q = c.tcp_quat
-        if q[0] < 0:
-            q = -q
+        rot6 = c.tcp_mat[:, :2].T.reshape(6)  # the TCP's x and y axes in the world frame
         fa, ta = self._ft_adr
         ft = np.concatenate([self.data.sensordata[fa : fa + 3] / 10.0, self.data.sensordata[ta : ta + 3]])
-        return np.concatenate([c.tcp_pos, q, c.tcp_velocity(), [c.gripper_width], ft])
+        return np.concatenate([c.tcp_pos, rot6, c.tcp_velocity(), [c.gripper_width], ft])
 
     def _render_cameras(self) -> dict[str, np.ndarray]:
         if self._renderer is None:

@@ -9,7 +9,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import ur7e_envs  # noqa: E402
-from ur7e_envs.base import top_down_mat  # noqa: E402
+from ur7e_envs.base import PROPRIO_DIM, top_down_mat  # noqa: E402
 from ur7e_envs.evaluation import run_episode  # noqa: E402
 from ur7e_envs.tasks.fold_towel import CORNERS, GRID, FoldTowelEnv  # noqa: E402
 
@@ -39,7 +39,7 @@ def test_spaces_and_registration(env):
     assert isinstance(u, FoldTowelEnv)
     assert u.horizon == ur7e_envs.TASK_CLASSES["FoldTowel"][1] == env.spec.max_episode_steps
     obs, info = env.reset(seed=0)
-    assert obs["state"].shape == (20 + u.task_feature_dim,) == (35,)
+    assert obs["state"].shape == (PROPRIO_DIM + u.task_feature_dim,) == (37,)
     assert u.control.timestep == pytest.approx(0.004) and u.control.substeps == 25
     assert u.model.nflex == 1 and u.model.flex_vertnum[0] == GRID * GRID
     for key in ("grasped", "corner_error", "mirror_error", "layering_ok", "towel_dragged"):

@@ -11,7 +11,10 @@ import math  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import ur7e_envs  # noqa: E402
-from ur7e_envs.base import top_down_mat  # noqa: E402
+from ur7e_envs.base import (
+    PROPRIO_DIM,  # noqa: E402
+    top_down_mat,  # noqa: E402
+)
 from ur7e_envs.evaluation import run_episode  # noqa: E402
 from ur7e_envs.tasks.ram_insertion import (  # noqa: E402
     FORCE_CAP,
@@ -65,7 +68,7 @@ def test_registry_spaces_and_info(env):
     assert isinstance(u, RAMInsertionEnv)
     assert env.spec.max_episode_steps == u.horizon == ur7e_envs.TASK_CLASSES["RAMInsertion"][1]
     obs, info = env.reset(seed=0)
-    assert obs["state"].shape == (20 + u.task_feature_dim,)
+    assert obs["state"].shape == (PROPRIO_DIM + u.task_feature_dim,)
     assert env.observation_space.contains(obs)
     assert info["instruction"] == u.instruction and "RAM" in u.instruction
     for key in FLAGS:

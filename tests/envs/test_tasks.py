@@ -33,6 +33,24 @@ def test_gymnasium_check_env(task, obs_mode):
     env.close()
 
 
+@pytest.mark.parametrize("task", ["PickEggplant", "TubeInsertion", "WipeWhiteboard"])
+def test_orientation_features_are_continuous_and_orthonormal(task):
+    # the TCP orientation enters as two rotation-matrix columns: a tool pointing down
+    # (w ~ 0) made the former w >= 0 quaternion flip sign every few steps
+    env = ur7e_envs.make(task)
+    obs, _ = env.reset(seed=3)
+    feats = [obs["state"][3:9]]
+    for _ in range(25):
+        obs, *_ = env.step(env.unwrapped.expert_action())
+        feats.append(obs["state"][3:9])
+    r = np.stack(feats).reshape(-1, 2, 3)
+    np.testing.assert_allclose(np.linalg.norm(r, axis=-1), 1.0, atol=1e-5)
+    np.testing.assert_allclose((r[:, 0] * r[:, 1]).sum(-1), 0.0, atol=1e-5)
+    np.testing.assert_allclose(r[-1].T, env.unwrapped.controller.tcp_mat[:, :2], atol=1e-6)
+    assert np.abs(np.diff(r, axis=0)).max() < 0.25  # <= 0.1 rad per step: no jumps
+    env.close()
+
+
 @pytest.mark.parametrize("task", ALL_TASKS)
 def test_registration_info_and_horizon(task):
     env = ur7e_envs.make(task)

@@ -11,6 +11,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import ur7e_envs  # noqa: E402
+from ur7e_envs.base import PROPRIO_DIM  # noqa: E402
 from ur7e_envs.control import ControlConfig  # noqa: E402
 from ur7e_envs.evaluation import run_episode  # noqa: E402
 from ur7e_envs.robot import ImpedanceGains  # noqa: E402
@@ -47,7 +48,7 @@ def test_registered_horizon_and_dims():
     e = ur7e_envs.make("TubeInsertion")
     assert e.spec.max_episode_steps == TubeInsertionEnv.horizon == 120
     obs, info = e.reset(seed=0)
-    assert obs["state"].shape == (20 + TubeInsertionEnv.task_feature_dim,)
+    assert obs["state"].shape == (PROPRIO_DIM + TubeInsertionEnv.task_feature_dim,)
     assert info["plug_held"] and not info["success"] and not info["plug_dropped"]
     for key in ("jammed", "tube_buckled", "insertion_depth", "lateral_error", "contact_force"):
         assert key in info

@@ -10,6 +10,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import ur7e_envs  # noqa: E402
+from ur7e_envs.base import PROPRIO_DIM  # noqa: E402
 from ur7e_envs.evaluation import run_episode  # noqa: E402
 from ur7e_envs.tasks.wipe_whiteboard import (  # noqa: E402
     BOARD_X,
@@ -62,7 +63,7 @@ def test_registry_and_spaces(env):
     assert isinstance(u, WipeWhiteboardEnv)
     assert env.spec.max_episode_steps == u.horizon == ur7e_envs.TASK_CLASSES["WipeWhiteboard"][1]
     obs, info = env.reset(seed=0)
-    assert obs["state"].shape == (20 + u.task_feature_dim,)
+    assert obs["state"].shape == (PROPRIO_DIM + u.task_feature_dim,)
     assert env.observation_space.contains(obs)
     assert u.instruction and info["instruction"] == u.instruction
     for key in ("cleared_fraction", "mean_normal_force", "max_force", "in_band", "over_force",
