@@ -38,7 +38,8 @@ from gymnasium import spaces
 from .control import ACTION_DIM, CartesianController, ControlConfig
 from .robot import FINGER_TRAVEL, build_model_xml, solve_ik
 
-__all__ = ["ObsMode", "OBS_MODES", "PROPRIO_DIM", "TaskStatus", "UR7eTaskEnv", "top_down_mat"]
+__all__ = ["ObsMode", "OBS_MODES", "PROPRIO_DIM", "TaskStatus", "UR7eTaskEnv", "top_down_mat",
+           "upgrade_quaternion_state"]
 
 logger = logging.getLogger(__name__)
 
@@ -60,6 +61,29 @@ def top_down_mat(yaw: float = 0.0) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return rz @ np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def upgrade_quaternion_state(state: np.ndarray) -> np.ndarray:
+    """Convert state vectors of the former layout (TCP quaternion ``w, x, y, z`` at ``[3:7]``)
+    to the current one (two rotation-matrix columns at ``[3:9]``), over the last axis.
+
+    The conversion is exact: ``q`` and ``-q`` give the same matrix, so states logged before the
+    change read as if the current env had produced them.
+
+    Examples:
+        >>> old = np.concatenate([[0.1, 0.2, 0.3], [0.0, 1.0, 0.0, 0.0], np.zeros(13)])
+        >>> new = upgrade_quaternion_state(old)
+        >>> new.shape, new[3:9].tolist()  # tool pointing down: x axis +x, y axis -y
+        ((22,), [1.0, 0.0, 0.0, 0.0, -1.0, 0.0])
+    """
+    state = np.asarray(state)
+    if state.shape[-1] < PROPRIO_DIM - 2:
+        raise ValueError(f"a former-layout state has >= {PROPRIO_DIM - 2} dims, got {state.shape[-1]}")
+    w, x, y, z = (state[..., 3 + i] for i in range(4))
+    col0 = [1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)]
+    col1 = [2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)]
+    rot6 = np.stack(col0 + col1, axis=-1).astype(state.dtype)
+    return np.concatenate([state[..., :3], rot6, state[..., 7:]], axis=-1)
 
 
 @dataclass

@@ -104,3 +104,20 @@ def test_simulation_error_truncates_without_nan(task):
     np.testing.assert_array_equal(obs["state"], obs1["state"])  # the last valid observation
     obs, info = env.reset(seed=1)  # recovers on reset
     assert np.isfinite(obs["state"]).all() and not info["sim_error"]
+
+
+def test_upgrade_quaternion_state_matches_the_env():
+    from ur7e_envs.base import upgrade_quaternion_state
+
+    env = ur7e_envs.make("TubeInsertion")
+    obs, _ = env.reset(seed=1)
+    for _ in range(5):
+        obs, *_ = env.step(env.unwrapped.expert_action())
+    c = env.unwrapped.controller
+    q = c.tcp_quat
+    for sign in (1.0, -1.0):  # either canonical sign of the former layout
+        old = np.concatenate([obs["state"][:3], sign * q, obs["state"][9:]])
+        np.testing.assert_allclose(upgrade_quaternion_state(old[None])[0], obs["state"], atol=1e-6)
+    with pytest.raises(ValueError, match="former-layout"):
+        upgrade_quaternion_state(np.zeros(5))
+    env.close()

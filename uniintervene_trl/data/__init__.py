@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 from .demos import ExpertPolicy, collect_demos, load_demo_dataset, task_instruction
-from .episodes import EPISODE_KEYS, EpisodeLog, load_episodes, select_transition_keys
+from .episodes import (
+    EPISODE_KEYS,
+    EpisodeLog,
+    load_episodes,
+    select_transition_keys,
+    upgrade_episode_log,
+)
 from .labels import (
     LabelAgreement,
     MiningConfig,
@@ -43,6 +49,7 @@ __all__ = [
     "collect_demos",
     "load_demo_dataset",
     "load_episodes",
+    "upgrade_episode_log",
     "select_transition_keys",
     "tag_transitions",
     "task_instruction",

@@ -23,6 +23,9 @@ Schema of an episode TensorDict (batch size ``[T]``, one row per transition t ->
 Metadata (``index.jsonl`` and each episode's ``episode.json``): ``episode`` (id), ``seed`` (the
 reset seed), ``task``, ``instruction``, ``obs_mode``, ``length``, ``success``, ``return``,
 ``human_steps``, ``agent_steps``, ``env_step`` (training env steps at the episode's end).
+
+Logs written before the TCP orientation entered the state as two rotation-matrix columns
+(``ur7e_envs.base``) convert exactly with :func:`upgrade_episode_log` into a new folder.
 """
 
 from __future__ import annotations
@@ -32,9 +35,14 @@ import os
 import shutil
 from collections.abc import Iterator, Sequence
 
+import numpy as np
+import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 
-__all__ = ["EPISODE_KEYS", "select_transition_keys", "EpisodeLog", "load_episodes"]
+__all__ = ["EPISODE_KEYS", "select_transition_keys", "EpisodeLog", "load_episodes", "upgrade_episode_log"]
+
+#: written into an upgraded run folder; a folder carrying it is never upgraded again
+LAYOUT_MARKER = "obs_layout.json"
 
 EPISODE_KEYS: tuple[NestedKey, ...] = (
     "action",
@@ -158,3 +166,53 @@ def load_episodes(run_dir: str, *, with_meta: bool = False):
         with open(os.path.join(path, "episode.json")) as f:
             metas.append(json.load(f))
     return (eps, metas) if with_meta else eps
+
+
+def upgrade_episode_log(src: str, dst: str, state_keys: Sequence[NestedKey] = ("observation", ("next", "observation"))
+                        ) -> int:
+    """Copy a run folder whose states have the former TCP-quaternion layout into ``dst``, with the
+    states converted to the current layout (:func:`ur7e_envs.base.upgrade_quaternion_state`).
+
+    ``src`` is only read. Files beside ``episodes/`` and the index are copied as they are; each
+    episode is written to a temporary folder and renamed, and ``dst`` gets an
+    ``obs_layout.json`` marker.
+
+    Args:
+        src: run folder with ``episodes/`` (a HIL run, a rollout or a demo folder).
+        dst: new folder (must not exist).
+        state_keys: the state-vector keys to convert.
+
+    Returns:
+        The number of episodes written.
+
+    Raises:
+        FileExistsError: ``dst`` exists.
+        ValueError: ``src`` was already upgraded, or its states are not of the former layout
+            (``[3:7]`` is not a unit quaternion).
+    """
+    from ur7e_envs.base import upgrade_quaternion_state
+
+    if os.path.exists(os.path.join(src, LAYOUT_MARKER)):
+        raise ValueError(f"{src!r} is already in the current layout ({LAYOUT_MARKER})")
+    if os.path.exists(dst):
+        raise FileExistsError(f"{dst!r} exists; choose a new folder")
+    paths = list(_iter_episode_dirs(src))
+    staging = dst.rstrip("/") + ".tmp"
+    shutil.rmtree(staging, ignore_errors=True)
+    shutil.copytree(src, staging, ignore=lambda d, names: [n for n in names if n.startswith("ep_")])
+    for path in paths:
+        td = TensorDict.load_memmap(path).to_tensordict()
+        for key in state_keys:
+            old = td.get(key).numpy()
+            norm = np.linalg.norm(old[..., 3:7], axis=-1)
+            if not np.allclose(norm, 1.0, atol=1e-3):
+                shutil.rmtree(staging, ignore_errors=True)
+                raise ValueError(f"{path!r}: {key!r}[3:7] is not a unit quaternion; not a former-layout log")
+            td.set(key, torch.from_numpy(upgrade_quaternion_state(old)), inplace=False)
+        out = os.path.join(staging, "episodes", os.path.basename(path))
+        td.memmap(out)
+        shutil.copy2(os.path.join(path, "episode.json"), os.path.join(out, "episode.json"))
+    with open(os.path.join(staging, LAYOUT_MARKER), "w") as f:
+        json.dump({"tcp_orientation": "rot6", "upgraded_from": os.path.abspath(src)}, f)
+    os.replace(staging, dst)
+    return len(paths)
