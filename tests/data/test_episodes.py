@@ -67,3 +67,13 @@ def test_upgrade_refuses_a_log_that_is_not_of_the_former_layout(tmp_path):
         upgrade_episode_log(src, str(tmp_path / "out"))
     assert not os.path.exists(str(tmp_path / "out")) and not os.path.exists(str(tmp_path / "out.tmp"))
     assert len(load_episodes(src)) == 1
+
+
+def test_upgrade_refuses_states_already_in_the_current_layout(tmp_path):
+    src = str(tmp_path / "current")
+    ep = _old_episode(4, 0)
+    for key in ("observation", ("next", "observation")):  # tool down, yaw 0: [3:7] is unit too
+        ep.get(key)[:, 3:9] = torch.tensor([1.0, 0.0, 0.0, 0.0, -1.0, 0.0])
+    EpisodeLog(src).append(ep, {"episode": 0})
+    with pytest.raises(ValueError, match="current layout"):
+        upgrade_episode_log(src, str(tmp_path / "out"))

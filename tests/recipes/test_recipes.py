@@ -70,3 +70,13 @@ def test_rollouts_value_intervention_chain(workdir):
          "--out", "intervention/Reach", "--epochs", "2", cwd=workdir)
     produced = os.listdir(os.path.join(workdir, "intervention", "Reach"))
     assert produced, "train_intervention wrote nothing"
+
+
+def test_upgrade_episodes_refuses_a_current_layout_log(workdir):
+    # rollouts written by the current env are not of the former layout: a clear error, nothing written
+    _run("collect_rollouts.py", "--task", "Reach", "--episodes", "1", "--out", "up/Reach", cwd=workdir)
+    env = dict(os.environ, MUJOCO_GL="egl")
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "upgrade_episodes.py"),
+                          "up/Reach", "up/new"], cwd=workdir, env=env, capture_output=True, text=True)
+    assert out.returncode != 0 and "not a unit quaternion" in out.stderr
+    assert not os.path.exists(os.path.join(workdir, "up", "new"))

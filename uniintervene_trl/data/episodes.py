@@ -168,6 +168,19 @@ def load_episodes(run_dir: str, *, with_meta: bool = False):
     return (eps, metas) if with_meta else eps
 
 
+def _former_layout_problem(states: np.ndarray) -> str:
+    """Why ``states`` cannot be former-layout states ('' if they can)."""
+    if states.shape[-1] < 9:
+        return f"has {states.shape[-1]} dims"
+    if not np.allclose(np.linalg.norm(states[..., 3:7], axis=-1), 1.0, atol=1e-3):
+        return "[3:7] is not a unit quaternion"
+    c0, c1 = states[..., 3:6], states[..., 6:9]
+    if (np.allclose(np.linalg.norm(c0, axis=-1), 1.0, atol=1e-4) and np.allclose(np.linalg.norm(c1, axis=-1), 1.0, atol=1e-4)
+            and np.allclose((c0 * c1).sum(-1), 0.0, atol=1e-4)):
+        return "[3:9] already holds two orthonormal rotation columns (the current layout)"
+    return ""
+
+
 def upgrade_episode_log(src: str, dst: str, state_keys: Sequence[NestedKey] = ("observation", ("next", "observation"))
                         ) -> int:
     """Copy a run folder whose states have the former TCP-quaternion layout into ``dst``, with the
@@ -188,7 +201,7 @@ def upgrade_episode_log(src: str, dst: str, state_keys: Sequence[NestedKey] = ("
     Raises:
         FileExistsError: ``dst`` exists.
         ValueError: ``src`` was already upgraded, or its states are not of the former layout
-            (``[3:7]`` is not a unit quaternion).
+            (``[3:7]`` is not a unit quaternion, or ``[3:9]`` already holds rotation columns).
     """
     from ur7e_envs.base import upgrade_quaternion_state
 
@@ -204,10 +217,10 @@ def upgrade_episode_log(src: str, dst: str, state_keys: Sequence[NestedKey] = ("
         td = TensorDict.load_memmap(path).to_tensordict()
         for key in state_keys:
             old = td.get(key).numpy()
-            norm = np.linalg.norm(old[..., 3:7], axis=-1)
-            if not np.allclose(norm, 1.0, atol=1e-3):
+            problem = _former_layout_problem(old)
+            if problem:
                 shutil.rmtree(staging, ignore_errors=True)
-                raise ValueError(f"{path!r}: {key!r}[3:7] is not a unit quaternion; not a former-layout log")
+                raise ValueError(f"{path!r}: {key!r} {problem}; not a former-layout log")
             td.set(key, torch.from_numpy(upgrade_quaternion_state(old)), inplace=False)
         out = os.path.join(staging, "episodes", os.path.basename(path))
         td.memmap(out)
