@@ -59,7 +59,7 @@ def test_pick_eggplant_gives_successes_and_failures():
     cfg = RolloutConfig(modes=MIXED.modes, perturbation=MIXED.perturbation, max_episode_steps=50)
     eps, metas = collect_rollouts("PickEggplant", 4, config=cfg, seed=3)
     _check_outcomes(eps, metas, 50)
-    assert eps[0]["observation"].shape[-1] == 44
+    assert eps[0]["observation"].shape[-1] == 46  # 22 proprio + 24 task features
 
 
 def test_perturbation_key_marks_the_injected_steps(reach_run):
@@ -216,7 +216,8 @@ def test_loads_hil_style_run_folder_with_rollouts(reach_run, tmp_path):
     """A HIL-SERL run (written by EpisodeLog, no perturbation key) and collect_rollouts output."""
     hil = str(tmp_path / "hil_run")
     log = EpisodeLog(hil)
-    eps, _ = _toy_episodes([6, 8, 5], [True, False, True], obs_dim=26)
+    reach_dim = int(reach_run[1][0]["observation"].shape[-1])
+    eps, _ = _toy_episodes([6, 8, 5], [True, False, True], obs_dim=reach_dim)
     for i, ep in enumerate(eps):
         ep.set("intervener", torch.full((ep.shape[0], 1), HUMAN if i == 1 else 0))
         log.append(ep, {"episode": i, "seed": 9_000 + i, "task": "Reach", "instruction": "x",

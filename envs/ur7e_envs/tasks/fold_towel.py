@@ -108,7 +108,7 @@ class FoldTowelEnv(UR7eTaskEnv):
         >>> env = ur7e_envs.make("FoldTowel", obs_mode="state")
         >>> obs, info = env.reset(seed=0)
         >>> obs["state"].shape
-        (35,)
+        (37,)
         >>> obs, r, term, trunc, info = env.step(env.unwrapped.expert_action())
     """
 

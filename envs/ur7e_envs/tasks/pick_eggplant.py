@@ -34,7 +34,7 @@ Examples:
     >>> env = ur7e_envs.make("PickEggplant")
     >>> obs, info = env.reset(seed=0)
     >>> obs["state"].shape
-    (44,)
+    (46,)
 """
 
 from __future__ import annotations

@@ -130,7 +130,7 @@ class RAMInsertionEnv(UR7eTaskEnv):
         >>> env = RAMInsertionEnv()
         >>> obs, info = env.reset(seed=0)
         >>> obs["state"].shape
-        (31,)
+        (33,)
         >>> obs, r, term, trunc, info = env.step(env.expert_action())
         >>> 0.0 <= info["progress"] <= 1.0
         True

@@ -27,7 +27,7 @@ class ReachEnv(UR7eTaskEnv):
         >>> env = ReachEnv()
         >>> obs, info = env.reset(seed=0)
         >>> obs["state"].shape
-        (26,)
+        (28,)
     """
 
     task_name: ClassVar[str] = "Reach"

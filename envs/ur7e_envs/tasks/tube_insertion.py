@@ -323,7 +323,7 @@ class TubeInsertionEnv(UR7eTaskEnv):
         >>> env = TubeInsertionEnv()
         >>> obs, info = env.reset(seed=0)
         >>> obs["state"].shape
-        (34,)
+        (36,)
         >>> obs, r, term, trunc, info = env.step(env.expert_action())
         >>> 0.0 <= info["progress"] <= 1.0 and info["plug_held"]
         True

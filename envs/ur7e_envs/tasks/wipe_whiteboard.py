@@ -161,7 +161,7 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
         >>> env = WipeWhiteboardEnv()
         >>> obs, info = env.reset(seed=0)
         >>> obs["state"].shape, info["cleared_fraction"]
-        ((36,), 0.0)
+        ((38,), 0.0)
     """
 
     task_name: ClassVar[str] = "WipeWhiteboard"
