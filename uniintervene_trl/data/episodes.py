@@ -170,8 +170,10 @@ def load_episodes(run_dir: str, *, with_meta: bool = False):
 
 def _former_layout_problem(states: np.ndarray) -> str:
     """Why ``states`` cannot be former-layout states ('' if they can)."""
-    if states.shape[-1] < 9:
-        return f"has {states.shape[-1]} dims"
+    from ur7e_envs.base import PROPRIO_DIM
+
+    if states.shape[-1] < PROPRIO_DIM - 2:
+        return f"has {states.shape[-1]} dims (a former-layout state has >= {PROPRIO_DIM - 2})"
     if not np.allclose(np.linalg.norm(states[..., 3:7], axis=-1), 1.0, atol=1e-3):
         return "[3:7] is not a unit quaternion"
     c0, c1 = states[..., 3:6], states[..., 6:9]
@@ -186,8 +188,9 @@ def upgrade_episode_log(src: str, dst: str, state_keys: Sequence[NestedKey] = ("
     """Copy a run folder whose states have the former TCP-quaternion layout into ``dst``, with the
     states converted to the current layout (:func:`ur7e_envs.base.upgrade_quaternion_state`).
 
-    ``src`` is only read. Files beside ``episodes/`` and the index are copied as they are; each
-    episode is written to a temporary folder and renamed, and ``dst`` gets an
+    ``src`` is only read. Files beside ``episodes/`` and the index are copied as they are; the
+    copy is assembled in ``<dst>.tmp`` and renamed to ``dst`` once every episode converted (on
+    any error the staging folder is removed and ``dst`` never appears); ``dst`` gets an
     ``obs_layout.json`` marker.
 
     Args:
@@ -212,20 +215,23 @@ def upgrade_episode_log(src: str, dst: str, state_keys: Sequence[NestedKey] = ("
     paths = list(_iter_episode_dirs(src))
     staging = dst.rstrip("/") + ".tmp"
     shutil.rmtree(staging, ignore_errors=True)
-    shutil.copytree(src, staging, ignore=lambda d, names: [n for n in names if n.startswith("ep_")])
-    for path in paths:
-        td = TensorDict.load_memmap(path).to_tensordict()
-        for key in state_keys:
-            old = td.get(key).numpy()
-            problem = _former_layout_problem(old)
-            if problem:
-                shutil.rmtree(staging, ignore_errors=True)
-                raise ValueError(f"{path!r}: {key!r} {problem}; not a former-layout log")
-            td.set(key, torch.from_numpy(upgrade_quaternion_state(old)), inplace=False)
-        out = os.path.join(staging, "episodes", os.path.basename(path))
-        td.memmap(out)
-        shutil.copy2(os.path.join(path, "episode.json"), os.path.join(out, "episode.json"))
-    with open(os.path.join(staging, LAYOUT_MARKER), "w") as f:
-        json.dump({"tcp_orientation": "rot6", "upgraded_from": os.path.abspath(src)}, f)
+    try:
+        shutil.copytree(src, staging, ignore=lambda d, names: [n for n in names if n.startswith("ep_")])
+        for path in paths:
+            td = TensorDict.load_memmap(path).to_tensordict()
+            for key in state_keys:
+                old = td.get(key).numpy()
+                problem = _former_layout_problem(old)
+                if problem:
+                    raise ValueError(f"{path!r}: {key!r} {problem}; not a former-layout log")
+                td.set(key, torch.from_numpy(upgrade_quaternion_state(old)), inplace=False)
+            out = os.path.join(staging, "episodes", os.path.basename(path))
+            td.memmap(out)
+            shutil.copy2(os.path.join(path, "episode.json"), os.path.join(out, "episode.json"))
+        with open(os.path.join(staging, LAYOUT_MARKER), "w") as f:
+            json.dump({"tcp_orientation": "rot6", "upgraded_from": os.path.abspath(src)}, f)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     os.replace(staging, dst)
     return len(paths)
