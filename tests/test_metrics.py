@@ -67,6 +67,11 @@ def test_format_critic_table(tmp_path):
     assert row.startswith("| PickEggplant | 0.60 / 0.10 | 0.50 | 0.81 / 0.90 |")
     assert "0.900 / 0.800 / -- / 0.500" in row  # the chosen score's F1; a missing ablation shows --
     assert "90%, 7, 0.25" in row and "0.0040" in row
+    # with the oracle reference (the true progress' separation) beside the value's
+    q["progress_separation"] = 0.123
+    (tmp_path / "value" / "PickEggplant" / "quality.json").write_text(json.dumps(q))
+    row = format_critic_table(str(tmp_path / "value"), str(tmp_path / "intervention")).splitlines()[2]
+    assert row.startswith("| PickEggplant | 0.60 / 0.10 | 0.50 (0.12) | 0.81 / 0.90 |")
 
 
 def test_format_critic_table_over_seeds(tmp_path):

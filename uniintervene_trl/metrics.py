@@ -299,7 +299,8 @@ def format_critic_table(value_root: str, intervention_root: str | Sequence[str],
     ``<root>/<task>/metrics.json`` (``recipes/train_intervention.py --ablation all``) for each
     intervention root (one per training seed); tasks with neither are left out. Columns:
     mean value on successful / failed validation episodes and their difference (target
-    >= 0.3), Spearman rank correlation of V with the true progress over all validation steps
+    >= 0.3) next to the same difference of the true progress (the separation of a value that
+    equals progress, ``progress_separation``), Spearman rank correlation of V with the true progress over all validation steps
     and over successful episodes only (target >= 0.8), validation F1 at tau = 0.5 of the
     chosen online score for the full module and each ablation (target >= 0.85, full >=
     ablations; the paper's Table 2 is 0.882 / 0.878 / 0.845 / 0.832), the full module's test
@@ -309,7 +310,7 @@ def format_critic_table(value_root: str, intervention_root: str | Sequence[str],
     other module columns come from the first root.
     """
     roots = [intervention_root] if isinstance(intervention_root, str) else list(intervention_root)
-    head = ("| Task | V succ / fail | separation | Spearman all / succ | F1 full / w/o future / w/o value / w/o TVR (val)"
+    head = ("| Task | V succ / fail | separation (true progress) | Spearman all / succ | F1 full / w/o future / w/o value / w/o TVR (val)"
             " | F1 full (test) | AUROC | Q-loss | detected, median delay, false / 100 |")
     rows = [head, "|" + "---|" * (head.count("|") - 1)]
     for task in tasks:
@@ -319,7 +320,9 @@ def format_critic_table(value_root: str, intervention_root: str | Sequence[str],
             continue
         cells = [task]
         if q is not None:
-            cells += [f"{q['mean_value_success']:.2f} / {q['mean_value_failure']:.2f}", f"{q['separation']:.2f}",
+            oracle = q.get("progress_separation")
+            cells += [f"{q['mean_value_success']:.2f} / {q['mean_value_failure']:.2f}",
+                      f"{q['separation']:.2f}" + (f" ({oracle:.2f})" if oracle is not None else ""),
                       f"{q['spearman_progress']:.2f} / {q['spearman_progress_success']:.2f}"]
         else:
             cells += ["--"] * 3
