@@ -6,6 +6,10 @@
 Each run writes ``<out>/<method>/<task>/seed_<s>/``: ``config.json``, CSV logs, the episode log
 (``episodes/``, the prior-rollouts dataset), ``checkpoints/latest`` and ``results.json``.
 ``--resume`` continues interrupted runs from their latest checkpoint.
+
+``--num-workers N`` collects with a TorchRL ``MultiSyncCollector`` over N env processes
+(``--worker-frames`` steps each per round, then the learner steps and a weight sync); the
+default, 1, collects in this process and is exactly resumable.
 """
 
 from __future__ import annotations
@@ -39,6 +43,9 @@ def main() -> None:
     p.add_argument("--out", default="runs")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--env-kwargs", default="{}", help='task constructor arguments as JSON, e.g. \'{"allow_release": false}\'')
+    p.add_argument("--num-workers", type=int, default=1, help="collector processes (MultiSyncCollector if > 1)")
+    p.add_argument("--worker-frames", type=int, default=HILConfig.worker_frames,
+                   help="env steps per worker per collection round (--num-workers > 1)")
     args = p.parse_args()
     for task in args.task:
         for seed in args.seeds:
@@ -47,7 +54,8 @@ def main() -> None:
                             utd=args.utd, demo_path=demo, eval_every=args.eval_every,
                             eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
                             sac=SACConfig(cta_ratio=args.cta_ratio, batch_size=args.batch_size),
-                            env_kwargs=json.loads(args.env_kwargs))
+                            env_kwargs=json.loads(args.env_kwargs), num_workers=args.num_workers,
+                            worker_frames=args.worker_frames)
             run_dir = os.path.join(args.out, args.method, task, f"seed_{seed}")
             summary = HILTrainer(cfg, run_dir, resume=args.resume).train()
             print(f"{task} seed {seed}: SR {summary['final_eval']['success_rate']:.0%}  IR {summary['ir']:.1%}  "

@@ -95,7 +95,7 @@ def make_gym_env(
     image_size: int = 128,
     operator=False,
     max_episode_steps: int | None = None,
-    episode_seeding: tuple[int, int] | None = None,
+    episode_seeding: tuple[int, ...] | None = None,
     **task_kwargs,
 ):
     """The Gymnasium env of a task, wrapped with the operator (or the info-only wrapper).
@@ -107,9 +107,9 @@ def make_gym_env(
         operator: ``False`` (no takeovers, info keys only), ``True`` (default
             :class:`~ur7e_envs.operator.OperatorConfig`) or an ``OperatorConfig``.
         max_episode_steps: override of the task horizon.
-        episode_seeding: ``(run seed, first episode index)``: reset episode ``k`` with a seed
-            derived from both (:class:`~ur7e_envs.wrappers.EpisodeSeeding`), for exactly
-            resumable training runs.
+        episode_seeding: ``(run seed, first episode index[, stride])``: reset episode ``k``
+            with a seed derived from both (:class:`~ur7e_envs.wrappers.EpisodeSeeding`), for
+            exactly resumable training runs.
         **task_kwargs: passed to the task constructor.
     """
     import ur7e_envs
@@ -154,7 +154,7 @@ def make_env(
     seed: int | None = None,
     device: str | torch.device = "cpu",
     transforms: Sequence[Transform] = (),
-    episode_seeding: tuple[int, int] | None = None,
+    episode_seeding: tuple[int, ...] | None = None,
     **task_kwargs,
 ) -> TransformedEnv:
     """A TorchRL env of a UR7e task with the standard transforms.
@@ -174,7 +174,7 @@ def make_env(
         device: device of the tensordicts.
         transforms: extra transforms appended after the standard ones (e.g. the agentic
             intervention transform, which should come last).
-        episode_seeding: ``(run seed, first episode index)`` for per-episode seeds (single
+        episode_seeding: ``(run seed, first episode index[, stride])`` for per-episode seeds (single
             env only; see :func:`make_gym_env`).
         **task_kwargs: passed to the task constructor.
 

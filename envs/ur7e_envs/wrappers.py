@@ -21,10 +21,15 @@ class EpisodeSeeding(gym.Wrapper):
     uninterrupted run would have seen (``start_episode`` = episodes already completed).
     Seeds passed to ``reset`` are ignored.
 
+    With ``stride > 1`` the env runs every ``stride``-th episode index (``start_episode``,
+    ``start_episode + stride``, ...): ``stride`` collector workers started at ``0 ..
+    stride - 1`` share one run's episode indices without repeating a seed.
+
     Args:
         env: the env to wrap.
         base_seed: the run's seed.
         start_episode: index of the first episode.
+        stride: step between the episode indices this env runs (>= 1).
 
     Examples:
         >>> import ur7e_envs
@@ -34,14 +39,17 @@ class EpisodeSeeding(gym.Wrapper):
         (True, 4)
     """
 
-    def __init__(self, env: gym.Env, base_seed: int = 0, start_episode: int = 0):
+    def __init__(self, env: gym.Env, base_seed: int = 0, start_episode: int = 0, stride: int = 1):
         super().__init__(env)
+        if int(stride) < 1:
+            raise ValueError(f"EpisodeSeeding stride must be >= 1, got {stride}")
         self.base_seed = int(base_seed)
         self.episode = int(start_episode)
+        self.stride = int(stride)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         s = episode_seed(self.base_seed, self.episode)
-        self.episode += 1
+        self.episode += self.stride
         obs, info = self.env.reset(seed=s, options=options)
         info = dict(info)
         info["episode_seed"] = s

@@ -51,6 +51,16 @@ def test_demos_bc_hil_evaluate_table(workdir):
     assert os.path.isfile(os.path.join(workdir, "runs", "curves", f"hil_serl_{task}.png"))
 
 
+def test_train_hil_with_two_collector_workers(workdir):
+    out = _run("train_hil.py", "--task", "RAMInsertion", "--seeds", "0", "--steps", "60", "--demos", "", "--out", "runs_mp",
+               "--eval-episodes", "1", "--checkpoint-every", "0", "--batch-size", "16", "--num-workers", "2",
+               "--worker-frames", "10", "--env-kwargs", '{"max_episode_steps": 20}', cwd=workdir)
+    assert "IR" in out
+    with open(os.path.join(workdir, "runs_mp", "hil_serl", "RAMInsertion", "seed_0", "results.json")) as f:
+        res = json.load(f)
+    assert res["env_steps"] >= 60 and res["env_steps"] % 20 == 0  # whole 20-step episodes only
+
+
 def test_expert_eval_and_demo(workdir):
     out = _run("expert_eval.py", "--task", "RAMInsertion", "--seeds", "3", cwd=workdir)
     assert '"success_rate": 1.0' in out

@@ -168,3 +168,62 @@ def test_evaluate_policy_reports_progress_of_failed_episodes():
     res = evaluate_policy(TensorDictModule(Still(), ["observation"], ["action"]), "Reach", episodes=2)
     assert res["success_rate"] == 0.0 and res["episodes"] == 2
     assert 0.0 <= res["failed_final_progress"] <= res["failed_max_progress"] <= 1.0
+
+
+def test_multi_worker_collection_stores_whole_episodes_with_their_seeds(tmp_path, demos):
+    """Two MultiSyncCollector workers: episodes are cut per worker, seeded w, w + 2, ... and resumable."""
+    from ur7e_envs.wrappers import episode_seed
+
+    run = str(tmp_path / "run")
+    cfg = dict(total_steps=60, checkpoint_every=0, demo_path=demos, num_workers=2, worker_frames=8,
+               env_kwargs={"max_episode_steps": 12})
+    trainer = HILTrainer(_cfg(**cfg), run)
+    summary = trainer.train()
+    assert trainer.learner.num_updates > 0
+    eps, metas = load_episodes(run, with_meta=True)
+    assert summary["env_steps"] == sum(e.shape[0] for e in eps) >= 60
+    assert summary["human_steps"] == sum(int((e["intervener"] == HUMAN).sum()) for e in eps)
+    assert all(e.shape[0] == 12 for e in eps)  # whole episodes, never a piece of one
+    for e in eps:  # one episode: done only at its last step, each step continuing the previous one
+        assert e["next", "done"].reshape(-1).nonzero().reshape(-1).tolist() == [11]
+        assert (e["next", "observation"][:-1] == e["observation"][1:]).all()
+    index = [m["episode_index"] for m in metas]
+    assert len(set(index)) == len(index) and {i % 2 for i in index} == {0, 1}
+    for e, m in zip(eps, metas):  # the logged start state is the one its logged seed gives
+        assert m["seed"] == episode_seed(0, m["episode_index"])
+        env = make_env("Reach", episode_seeding=(0, m["episode_index"]), max_episode_steps=12)
+        torch.testing.assert_close(env.reset()["observation"], e["observation"][0], rtol=0, atol=0)
+        env.close()
+    # resume: continues with episode indices no earlier episode used
+    resumed = HILTrainer(_cfg(**{**cfg, "total_steps": 90}), run, resume=True)
+    assert resumed.env_steps == summary["env_steps"]
+    resumed.train()
+    metas = load_episodes(run, with_meta=True)[1]
+    later = [m["episode_index"] for m in metas[len(index):]]
+    assert later and not set(later) & set(index)
+
+
+def test_multi_worker_collection_acts_with_the_synced_actor(tmp_path):
+    """After ``update_policy_weights_`` the workers' policy actions are the learner's actor's."""
+    trainer = HILTrainer(_cfg(num_workers=2, worker_frames=12, env_kwargs={"max_episode_steps": 12}),
+                         str(tmp_path / "run"))
+    try:
+        first = trainer.collect_episodes()
+        assert len(first) == 2 and (first[0]["policy_action"].abs() < 0.999).any()
+        last = trainer.actor.module[0].module.head[-1]  # Linear -> (loc, scale) of the tanh-Gaussian
+        with torch.no_grad():
+            last.weight.zero_()
+            last.bias[:7] = 8.0  # loc: tanh(8) ~ 1
+            last.bias[7:] = -20.0  # scale at its lower bound
+        trainer.collector.update_policy_weights_()
+        after = trainer.collect_episodes()
+        assert len(after) == 2
+        for ep in after:
+            assert (ep["policy_action"] > 0.999).all()
+    finally:
+        trainer.close()
+
+
+def test_num_workers_must_be_positive():
+    with pytest.raises(ValueError, match="num_workers"):
+        HILConfig(num_workers=0)

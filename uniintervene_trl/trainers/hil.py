@@ -11,6 +11,15 @@ HIL-SERL learner steps. Episode ``k`` is reset with a seed derived from (run see
 so a run resumed from a checkpoint reproduces the uninterrupted run exactly (same RNG
 streams, same buffers, same episodes).
 
+With ``num_workers > 1`` a :class:`~torchrl.collectors.MultiSyncCollector` runs one env per
+worker process. Each round yields ``worker_frames`` steps of every worker; the trainer cuts
+them into episodes (worker ``w`` runs episode indices ``w, w + N, ...``, so no seed repeats),
+stores the completed ones exactly as above, runs ``utd`` learner steps per stored
+transition and then syncs the actor's weights to the workers (``update_policy_weights_``),
+as HIL-SERL's actor process pulls the learner's weights. Such a run resumes from its
+checkpoints (episodes still in flight are dropped, new episodes get unused seeds) but is not
+bit-identical to an uninterrupted one: the workers' sampling noise is not checkpointed.
+
 Per episode the trainer logs return, success, length, human steps, agentic steps and the
 running intervention rate (IR = human steps / all steps), and writes the episode to the run's
 episode log (the prior-rollouts dataset, :mod:`uniintervene_trl.data.episodes`).
@@ -22,6 +31,7 @@ extra env transforms (e.g. the agentic intervention) the same way.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -33,7 +43,7 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector
+from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
@@ -106,6 +116,11 @@ class HILConfig:
             ``{"allow_release": False}`` for RAMInsertion: HIL-SERL's ``GripperCloseEnv``).
         num_threads: torch threads (1 is fastest for these small networks).
         progress_bar: show a tqdm bar.
+        num_workers: collector processes. 1: a :class:`~torchrl.collectors.Collector` in
+            this process, one episode per round (exactly resumable); more: a
+            :class:`~torchrl.collectors.MultiSyncCollector` with one env per worker.
+        worker_frames: env steps of each worker per round (``num_workers > 1``); the actor's
+            weights reach the workers between rounds.
     """
 
     task: str = "PickEggplant"
@@ -131,6 +146,14 @@ class HILConfig:
     env_kwargs: dict = field(default_factory=dict)
     num_threads: int = 1
     progress_bar: bool = True
+    num_workers: int = 1
+    worker_frames: int = 50
+
+    def __post_init__(self):
+        if self.num_workers < 1:
+            raise ValueError(f"HILConfig.num_workers must be >= 1, got {self.num_workers}")
+        if self.worker_frames < 1:
+            raise ValueError(f"HILConfig.worker_frames must be >= 1, got {self.worker_frames}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -224,6 +247,7 @@ class HILTrainer:
         # counters
         self.env_steps = 0
         self.episodes = 0
+        self.next_episode_index = 0  # the first episode index no env has used yet
         self.human_steps = 0
         self.agent_steps = 0
         self.history: list[dict] = []
@@ -251,35 +275,90 @@ class HILTrainer:
             with open(os.path.join(run_dir, "config.json"), "w") as f:
                 json.dump(cfg.to_dict(), f, indent=2)
         self.logger = get_logger(cfg.logger, logger_name=run_dir, experiment_name="logs")
-        self._collector: Collector | None = None
+        self._collector: Collector | MultiSyncCollector | None = None
+        self._partial: list[list[TensorDictBase]] = []  # per worker: steps of its episode in flight
+        self._worker_episode: list[int] = []  # per worker: index of its episode in flight
+        self._ready: list[TensorDictBase] = []  # completed (and stored) episodes not yet returned
         # restored once the collector exists: nothing drawn while building it may shift the streams
         self._pending_rng = state["rng"] if state is not None else None
 
     # ---------------------------------------------------------------- collection
-    def _make_train_env(self):
+    def _train_env_fn(self, first_episode: int, stride: int = 1) -> Callable[[], Any]:
+        """A picklable constructor of a training env running episodes ``first, first + stride, ...``."""
         from ur7e_envs.operator import OperatorConfig
 
         op = OperatorConfig(**self.config.operator) if self.method.operator else False
         extra = self.method.transforms(self) if self.method.transforms else []
-        return make_env(self.config.task, self.config.obs_mode, image_size=self.config.image_size, operator=op,
-                        episode_seeding=(self.config.seed, self.episodes), transforms=extra,
-                        **self.config.env_kwargs)
+        return functools.partial(make_env, self.config.task, self.config.obs_mode, image_size=self.config.image_size,
+                                 operator=op, episode_seeding=(self.config.seed, first_episode, stride),
+                                 transforms=extra, **self.config.env_kwargs)
+
+    def _make_train_env(self):
+        return self._train_env_fn(self.next_episode_index)()
 
     @property
-    def collector(self) -> Collector:
+    def collector(self) -> Collector | MultiSyncCollector:
         if self._collector is None:
             rng = _get_rng()
-            self._collector = Collector(self._make_train_env(), self.actor, frames_per_batch=1, total_frames=-1,
-                                        trajs_per_batch=1, traj_format="cat")
+            n = self.config.num_workers
+            if n == 1:
+                self._collector = Collector(self._make_train_env(), self.actor, frames_per_batch=1, total_frames=-1,
+                                            trajs_per_batch=1, traj_format="cat")
+            else:
+                first = self.next_episode_index
+                self._collector = MultiSyncCollector(
+                    [self._train_env_fn(first + w, n) for w in range(n)], self.actor,
+                    frames_per_batch=n * self.config.worker_frames, total_frames=-1, cat_results="stack")
+                self._partial = [[] for _ in range(n)]
+                self._worker_episode = [first + w for w in range(n)]
+                self.next_episode_index = first + n
             self._iter = iter(self._collector)
             self._set_rng(self._pending_rng if self._pending_rng is not None else rng)
             self._pending_rng = None
         return self._collector
 
     def collect_episode(self) -> TensorDictBase:
-        """Run one training episode; store it in the buffer and the episode log; return it."""
+        """Run one training episode; store it in the buffer and the episode log; return it.
+
+        With ``num_workers > 1``, runs collection rounds until an episode completes (every
+        episode completed in a round is stored) and returns the oldest completed one.
+        """
+        while not self._ready:
+            self.collect_episodes()
+        return self._ready.pop(0)
+
+    def collect_episodes(self) -> list[TensorDictBase]:
+        """One collection round: store and return the episodes it completed.
+
+        A single worker completes exactly one episode per round; with ``num_workers > 1`` a
+        round is ``worker_frames`` steps of every worker and may complete none or several.
+        """
         _ = self.collector
-        batch = next(self._iter).reshape(-1)
+        if self.config.num_workers == 1:
+            index = self.next_episode_index
+            self.next_episode_index += 1
+            episodes = [self._store_episode(next(self._iter).reshape(-1), index)]
+        else:
+            episodes = []
+            batch = next(self._iter)  # [num_workers, worker_frames]
+            for w in range(self.config.num_workers):
+                seg = batch[w]
+                ends = seg["next", "done"].reshape(-1).nonzero().reshape(-1).tolist()
+                start = 0
+                for end in ends:
+                    steps = torch.cat([*self._partial[w], seg[start:end + 1]])
+                    self._partial[w] = []
+                    episodes.append(self._store_episode(steps, self._worker_episode[w]))
+                    self._worker_episode[w] += self.config.num_workers
+                    start = end + 1
+                if start < seg.shape[0]:
+                    self._partial[w].append(seg[start:])
+            self.next_episode_index = max(self._worker_episode) + 1
+        self._ready.extend(episodes)
+        return episodes
+
+    def _store_episode(self, batch: TensorDictBase, index: int) -> TensorDictBase:
+        """Tag, store (buffers, episode log) and account one complete episode."""
         batch = tag_transitions(batch)
         episode = select_transition_keys(batch, self.obs_keys)
         self.buffer.extend(episode)
@@ -294,7 +373,7 @@ class HILTrainer:
         meta = {"episode": self.episodes, "task": self.config.task, "obs_mode": self.config.obs_mode,
                 "instruction": _instruction(self.config.task), "success": success, "return": ret,
                 "human_steps": human, "agent_steps": agent, "env_step": self.env_steps,
-                "seed": _episode_seed(self.config.seed, self.episodes)}
+                "episode_index": index, "seed": _episode_seed(self.config.seed, index)}
         self.episode_log.append(episode, meta)
         row = {"episode": self.episodes, "env_step": self.env_steps, "return": ret, "success": float(success),
                "length": n, "human_steps": human, "agent_steps": agent,
@@ -334,13 +413,16 @@ class HILTrainer:
         next_eval = _next_multiple(self.env_steps, cfg.eval_every)
         try:
             while self.env_steps < cfg.total_steps:
-                ep = self.collect_episode()
-                metrics = self.learn(int(round(cfg.utd * ep.shape[0])))
+                steps = sum(ep.shape[0] for ep in self.collect_episodes())
+                self._ready.clear()
+                metrics = self.learn(int(round(cfg.utd * steps)))
                 if metrics:
                     self.logger.log_metrics({f"loss/{k}": v for k, v in metrics.items()}, step=self.env_steps)
-                bar.update(min(ep.shape[0], cfg.total_steps - bar.n))
+                if metrics and cfg.num_workers > 1:
+                    self.collector.update_policy_weights_()  # the workers act with the new actor
+                bar.update(min(steps, cfg.total_steps - bar.n))
                 bar.set_postfix(ir=f"{self.human_steps / max(self.env_steps, 1):.2f}",
-                                sr=f"{np.mean([h['success'] for h in self.history[-20:]]):.2f}")
+                                sr=f"{np.mean([h['success'] for h in self.history[-20:]] or [0.0]):.2f}")
                 if cfg.eval_every and self.env_steps >= next_eval and self.env_steps < cfg.total_steps:
                     self.evaluate()
                     next_eval = _next_multiple(self.env_steps, cfg.eval_every)
@@ -369,8 +451,13 @@ class HILTrainer:
 
     def close(self) -> None:
         if self._collector is not None:
-            self._collector.shutdown()
-            self._collector = None
+            collector, self._collector = self._collector, None
+            collector.shutdown()
+            # torchrl 0.14.1: MultiSyncCollector.shutdown leaves its weight-sync schemes open, and
+            # their __del__ at interpreter exit starts a queue thread and hangs the process
+            for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
+                scheme.shutdown()
+            self._partial, self._worker_episode = [], []
 
     # --------------------------------------------------------------- checkpoints
     def state_dict(self) -> dict:
@@ -378,7 +465,8 @@ class HILTrainer:
             "learner": self.learner.state_dict(),
             "optim": {k: o.state_dict() for k, o in self.learner.optimizers().items()},
             "counters": {"env_steps": self.env_steps, "episodes": self.episodes, "human_steps": self.human_steps,
-                         "agent_steps": self.agent_steps, "num_updates": self.learner.num_updates},
+                         "agent_steps": self.agent_steps, "num_updates": self.learner.num_updates,
+                         "next_episode_index": self.next_episode_index},
             "history": json.dumps(self.history),
             "evals": json.dumps(self.evals),
             "rng": _get_rng(),
@@ -411,6 +499,8 @@ class HILTrainer:
         c = state["counters"]
         self.env_steps, self.episodes = int(c["env_steps"]), int(c["episodes"])
         self.human_steps, self.agent_steps = int(c["human_steps"]), int(c["agent_steps"])
+        # runs checkpointed before multi-worker collection used episode indices 0..episodes-1
+        self.next_episode_index = int(c.get("next_episode_index", self.episodes))
         self.learner.num_updates = int(c["num_updates"])
         self.history = json.loads(state["history"])
         self.evals = json.loads(state["evals"])
