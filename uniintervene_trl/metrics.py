@@ -300,8 +300,8 @@ def format_critic_table(value_root: str, intervention_root: str | Sequence[str],
     intervention root (one per training seed); tasks with neither are left out. Columns:
     mean value on successful / failed validation episodes and their difference (target
     >= 0.3) next to the same difference of the true progress (the separation of a value that
-    equals progress, ``progress_separation``), Spearman rank correlation of V with the true progress over all validation steps
-    and over successful episodes only (target >= 0.8), validation F1 at tau = 0.5 of the
+    equals progress, ``progress_separation``), Spearman rank correlation of V with the true
+    progress over all validation steps and over successful episodes only (target >= 0.8), validation F1 at tau = 0.5 of the
     chosen online score for the full module and each ablation (target >= 0.85, full >=
     ablations; the paper's Table 2 is 0.882 / 0.878 / 0.845 / 0.832), the full module's test
     F1, AUROC, Q-loss, and the trigger timing on injected stalls (detection rate, median

@@ -278,7 +278,7 @@ class HILTrainer:
         self._collector: Collector | MultiSyncCollector | None = None
         self._partial: list[list[TensorDictBase]] = []  # per worker: steps of its episode in flight
         self._worker_episode: list[int] = []  # per worker: index of its episode in flight
-        self._ready: list[TensorDictBase] = []  # completed (and stored) episodes not yet returned
+        self._ready: list[TensorDictBase] = []  # stored episodes collect_episode has not returned yet
         # restored once the collector exists: nothing drawn while building it may shift the streams
         self._pending_rng = state["rng"] if state is not None else None
 
@@ -293,16 +293,13 @@ class HILTrainer:
                                  operator=op, episode_seeding=(self.config.seed, first_episode, stride),
                                  transforms=extra, **self.config.env_kwargs)
 
-    def _make_train_env(self):
-        return self._train_env_fn(self.next_episode_index)()
-
     @property
     def collector(self) -> Collector | MultiSyncCollector:
         if self._collector is None:
             rng = _get_rng()
             n = self.config.num_workers
             if n == 1:
-                self._collector = Collector(self._make_train_env(), self.actor, frames_per_batch=1, total_frames=-1,
+                self._collector = Collector(self._train_env_fn(self.next_episode_index)(), self.actor, frames_per_batch=1, total_frames=-1,
                                             trajs_per_batch=1, traj_format="cat")
             else:
                 first = self.next_episode_index
@@ -324,7 +321,7 @@ class HILTrainer:
         episode completed in a round is stored) and returns the oldest completed one.
         """
         while not self._ready:
-            self.collect_episodes()
+            self._ready.extend(self.collect_episodes())
         return self._ready.pop(0)
 
     def collect_episodes(self) -> list[TensorDictBase]:
@@ -354,7 +351,6 @@ class HILTrainer:
                 if start < seg.shape[0]:
                     self._partial[w].append(seg[start:])
             self.next_episode_index = max(self._worker_episode) + 1
-        self._ready.extend(episodes)
         return episodes
 
     def _store_episode(self, batch: TensorDictBase, index: int) -> TensorDictBase:
@@ -414,7 +410,6 @@ class HILTrainer:
         try:
             while self.env_steps < cfg.total_steps:
                 steps = sum(ep.shape[0] for ep in self.collect_episodes())
-                self._ready.clear()
                 metrics = self.learn(int(round(cfg.utd * steps)))
                 if metrics:
                     self.logger.log_metrics({f"loss/{k}": v for k, v in metrics.items()}, step=self.env_steps)
