@@ -119,6 +119,9 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
     horizon: ClassVar[int] = 100
     default_control: ClassVar[ControlConfig] = ControlConfig()
     task_feature_dim: ClassVar[int] = 0
+    #: whether the task needs the gripper button (``False``: the gripper dimension is not part of
+    #: :attr:`active_action_dims`, e.g. a tool held for the whole episode)
+    uses_gripper: ClassVar[bool] = True
     #: physics steps run in Python one by one and ``_substep`` is called after each
     needs_substep_hook: ClassVar[bool] = False
     #: ``(position, look-at point)`` of the third-person camera (``None``: the default view)
@@ -189,6 +192,10 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
 
     def _after_arm_reset(self, rng: np.random.Generator) -> None:
         """Called once the arm is at its initial pose (e.g. to put an object in the hand)."""
+
+    def _pose_anchor(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(position, rotation)`` the pose limits are measured from (``None``: the reset TCP pose)."""
+        return None
 
     def _task_features(self) -> np.ndarray:
         return np.zeros(0)
@@ -264,6 +271,13 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
         return total
 
     @property
+    def active_action_dims(self) -> tuple[int, ...]:
+        """Action dimensions the task uses: xyz, the rotations its pose limits leave free
+        (limits above :data:`~ur7e_envs.control.ACTIVE_ROT_LIMIT`) and the gripper if it needs it.
+        SAC's default target entropy is ``-len(active_action_dims) / 2``."""
+        return (0, 1, 2, *self.control.active_rotation_dims, *((6,) if self.uses_gripper else ()))
+
+    @property
     def gripper_closed_command(self) -> bool:
         """Whether the gripper is commanded closed (the action's button state, held)."""
         return self.controller.gripper_command_closed
@@ -330,6 +344,9 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
         self.controller.reset_target(gripper)
         self._after_arm_reset(rng)
         mujoco.mj_forward(m, d)
+        anchor = self._pose_anchor()
+        if anchor is not None:
+            self.controller.set_anchor(*anchor)
         self._steps = 0
         self._status = self._evaluate()
         self._last_obs = self._observation()

@@ -10,7 +10,11 @@ towards (``F = K e - D v``, capped per axis, see :class:`~ur7e_envs.robot.Impeda
   ``< -0.5`` opens fully (85 mm), anything in between holds the last command, so a zero
   action keeps a grasp.
 
-The target accumulates deltas but is clamped to the task's workspace box and to within
+The target accumulates deltas but is clamped to the task's *pose limits* (HIL-SERL's
+``ABS_POSE_LIMIT_LOW/HIGH``): the workspace box, an optional box around the episode's anchor
+position, and optional roll / pitch / yaw limits around the anchor orientation (by default the
+anchor is the reset TCP pose; a task may anchor at its goal, as HIL-SERL's RAM insertion bounds
+the pose around the target). Then it is clamped to within
 ``max_pos_error`` / ``max_rot_error`` of the current TCP pose, so the pull, hence the contact
 force, is bounded by ``K * max_pos_error`` and by the actuator force cap; both are part of
 each task's definition. Values outside ``[-1, 1]`` are clipped; NaN or inf raise
@@ -26,12 +30,16 @@ import numpy as np
 
 from .robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains
 
-__all__ = ["ACTION_DIM", "ACTION_NAMES", "GRIPPER_THRESHOLD", "ControlConfig", "CartesianController", "validate_action", "rotation_angle_between", "quat_to_mat"]
+__all__ = ["ACTION_DIM", "ACTION_NAMES", "GRIPPER_THRESHOLD", "ACTIVE_ROT_LIMIT", "ControlConfig", "CartesianController",
+           "validate_action", "rotation_angle_between", "quat_to_mat", "euler_zyx", "mat_from_euler_zyx"]
 
 ACTION_DIM = 7
 ACTION_NAMES = ("dx", "dy", "dz", "rx", "ry", "rz", "gripper")
 #: |a[6]| above this opens / closes the gripper; below, the last command is held
 GRIPPER_THRESHOLD = 0.5
+#: a rotation limit at or below this [rad] marks a dimension the task does not use (a few degrees
+#: of slack for contact, not a degree of freedom; HIL-SERL's RAM pitch limit is 0.1 rad)
+ACTIVE_ROT_LIMIT = 0.1
 
 
 @dataclass(frozen=True)
@@ -45,6 +53,11 @@ class ControlConfig:
         workspace_high: upper corner of the TCP workspace box [m].
         max_pos_error: the target stays within this distance of the TCP [m].
         max_rot_error: the target orientation stays within this angle of the TCP's [rad].
+        anchor_box: ``(low, high)`` offsets [m] (world axes) of the target position from the
+            episode's anchor position, or ``None`` (only the workspace box).
+        rot_limits: ``(roll, pitch, yaw)`` [rad]: the target orientation relative to the anchor
+            orientation, as intrinsic z-y'-x'' angles in the tool frame (yaw about the tool
+            axis, roll / pitch tilt it), stays within these; ``None``: unlimited.
         gains: impedance gains and force caps.
         timestep: physics step [s].
         substeps: physics steps per control step (10 Hz: ``substeps * timestep = 0.1``).
@@ -56,13 +69,33 @@ class ControlConfig:
     workspace_high: tuple[float, float, float] = (0.75, 0.35, 0.45)
     max_pos_error: float = 0.02
     max_rot_error: float = 0.25
+    anchor_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    rot_limits: tuple[float, float, float] | None = None
     gains: ImpedanceGains = field(default_factory=ImpedanceGains)
     timestep: float = 0.002
     substeps: int = 50
 
+    def __post_init__(self):
+        if self.rot_limits is not None and (len(self.rot_limits) != 3 or min(self.rot_limits) < 0):
+            raise ValueError(f"ControlConfig.rot_limits must be 3 non-negative angles, got {self.rot_limits}")
+        if self.anchor_box is not None:
+            lo, hi = (np.asarray(b, dtype=float) for b in self.anchor_box)
+            if lo.shape != (3,) or hi.shape != (3,) or (lo > hi).any():
+                raise ValueError(f"ControlConfig.anchor_box must be (low[3], high[3]) with low <= high, "
+                                 f"got {self.anchor_box}")
+        if (np.asarray(self.workspace_low) > np.asarray(self.workspace_high)).any():
+            raise ValueError("ControlConfig.workspace_low must be <= workspace_high")
+
     @property
     def control_dt(self) -> float:
         return self.timestep * self.substeps
+
+    @property
+    def active_rotation_dims(self) -> tuple[int, ...]:
+        """Action indices (3, 4, 5) of the rotations the limits leave free (> ``ACTIVE_ROT_LIMIT``)."""
+        if self.rot_limits is None:
+            return (3, 4, 5)
+        return tuple(3 + i for i, lim in enumerate(self.rot_limits) if lim > ACTIVE_ROT_LIMIT)
 
 
 def validate_action(action) -> np.ndarray:
@@ -83,6 +116,26 @@ def validate_action(action) -> np.ndarray:
         dims = ", ".join(f"{i} ({ACTION_NAMES[i]})" for i in np.flatnonzero(bad))
         raise ValueError(f"action has non-finite values in dimension(s) {dims}: {a.tolist()}")
     return np.clip(a, -1.0, 1.0)
+
+
+def euler_zyx(r: np.ndarray) -> np.ndarray:
+    """``(roll, pitch, yaw)`` of ``r = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
+
+    Examples:
+        >>> np.round(euler_zyx(mat_from_euler_zyx([0.1, -0.2, 0.3])), 6).tolist()
+        [0.1, -0.2, 0.3]
+    """
+    r = np.asarray(r)
+    return np.array([np.arctan2(r[2, 1], r[2, 2]), np.arcsin(np.clip(-r[2, 0], -1.0, 1.0)),
+                     np.arctan2(r[1, 0], r[0, 0])])
+
+
+def mat_from_euler_zyx(rpy) -> np.ndarray:
+    """``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` from ``(roll, pitch, yaw)``."""
+    (cr, sr), (cp, sp), (cy, sy) = ((np.cos(a), np.sin(a)) for a in rpy)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
 
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
@@ -124,6 +177,9 @@ class CartesianController:
         self.high = np.asarray(config.workspace_high, dtype=np.float64)
         self._tmp_q = np.zeros(4)
         self._tmp_q2 = np.zeros(4)
+        self.anchor_pos = np.zeros(3)
+        self.anchor_mat = np.eye(3)
+        self._rot_limits = None if config.rot_limits is None else np.asarray(config.rot_limits, dtype=np.float64)
 
     # ------------------------------------------------------------------ state
     @property
@@ -166,20 +222,45 @@ class CartesianController:
         self.data.mocap_quat[self.mocap_id] = self.tcp_quat
         self.data.ctrl[self.imp_acts] = 0.0
         self.data.ctrl[self.grip_act] = FINGER_TRAVEL if gripper > 0 else 0.0
+        self.set_anchor(self.tcp_pos, self.tcp_mat)
+
+    def set_anchor(self, pos: np.ndarray, mat: np.ndarray) -> None:
+        """Set the pose the anchor box and rotation limits are measured from (reset sets the TCP pose)."""
+        self.anchor_pos = np.array(pos, dtype=np.float64).reshape(3)
+        self.anchor_mat = np.array(mat, dtype=np.float64).reshape(3, 3)
+
+    def clamp_position(self, pos: np.ndarray) -> np.ndarray:
+        """``pos`` clipped to the workspace box and the anchor box."""
+        pos = np.clip(pos, self.low, self.high)
+        if self.config.anchor_box is not None:
+            lo, hi = self.config.anchor_box
+            pos = np.clip(pos, self.anchor_pos + lo, self.anchor_pos + hi)
+        return pos
+
+    def clamp_quat(self, q: np.ndarray) -> np.ndarray:
+        """Orientation quaternion ``q`` with its roll / pitch / yaw from the anchor clipped to the limits."""
+        if self._rot_limits is None:
+            return q
+        rpy = euler_zyx(self.anchor_mat.T @ quat_to_mat(q))
+        clipped = np.clip(rpy, -self._rot_limits, self._rot_limits)
+        if np.array_equal(clipped, rpy):
+            return q
+        out = np.zeros(4)
+        mujoco.mju_mat2Quat(out, (self.anchor_mat @ mat_from_euler_zyx(clipped)).reshape(9))
+        return out
 
     def apply(self, action) -> np.ndarray:
         """Validate and apply one action; returns the clipped action."""
         a = validate_action(action)
         cfg = self.config
         tcp = self.data.site_xpos[self.tcp_id]
-        # translation: accumulate, then clamp to the box and to a ball around the tcp
-        pos = self.data.mocap_pos[self.mocap_id] + cfg.pos_scale * a[:3]
-        pos = np.clip(pos, self.low, self.high)
+        # translation: accumulate, then clamp to the pose limits and to a ball around the tcp
+        pos = self.clamp_position(self.data.mocap_pos[self.mocap_id] + cfg.pos_scale * a[:3])
         err = pos - tcp
         n = np.linalg.norm(err)
         if n > cfg.max_pos_error:
             pos = tcp + err * (cfg.max_pos_error / n)
-        self.data.mocap_pos[self.mocap_id] = np.clip(pos, self.low, self.high)
+        self.data.mocap_pos[self.mocap_id] = self.clamp_position(pos)
         # rotation: world-frame axis-angle on the left, then clamp the angle to the tcp
         dq = np.zeros(4)
         mujoco.mju_axisAngle2Quat(dq, a[3:6] / (np.linalg.norm(a[3:6]) + 1e-12),
@@ -187,6 +268,7 @@ class CartesianController:
         q = np.zeros(4)
         mujoco.mju_mulQuat(q, dq, self.data.mocap_quat[self.mocap_id])
         mujoco.mju_normalize4(q)
+        q = self.clamp_quat(q)
         tq = self.tcp_quat
         mujoco.mju_negQuat(self._tmp_q, tq)
         mujoco.mju_mulQuat(self._tmp_q2, q, self._tmp_q)  # rotation from tcp to target

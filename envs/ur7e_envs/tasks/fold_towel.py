@@ -118,7 +118,12 @@ class FoldTowelEnv(UR7eTaskEnv):
     )
     horizon: ClassVar[int] = 120
     scene_camera: ClassVar[tuple] = ((0.9, -0.42, 0.5), (0.5, 0.0, 0.04))
+    #: pose limits: a 30 x 56 x 27 cm box over the towel's reach; roll / pitch / yaw +-0.05 rad
+    #: around the reset orientation (the expert never rotates the tool)
     default_control: ClassVar[ControlConfig] = ControlConfig(
+        workspace_low=(0.36, -0.28, 0.0),
+        workspace_high=(0.66, 0.28, 0.27),
+        rot_limits=(0.05, 0.05, 0.05),
         gains=ImpedanceGains(stiffness=1500.0, damping=100.0, force_cap=40.0),
         timestep=0.004,
         substeps=25,

@@ -187,8 +187,13 @@ class PickEggplantEnv(UR7eTaskEnv):
     instruction = "pick up the eggplant and lift it, leaving the other objects undisturbed"
     horizon = 100
     scene_camera = SCENE_CAMERA
+    #: pose limits: a 28 x 40 x 30 cm box over the eggplant, distractor and lift region; roll /
+    #: pitch +-0.05 rad (the expert never tilts), yaw +-1.7 rad (the symmetric grasp needs <= 90 deg)
     default_control = ControlConfig(
-        gains=ImpedanceGains(stiffness=1500.0, damping=100.0, force_cap=40.0)
+        workspace_low=(0.34, -0.20, 0.0),
+        workspace_high=(0.62, 0.20, 0.30),
+        rot_limits=(0.05, 0.05, 1.7),
+        gains=ImpedanceGains(stiffness=1500.0, damping=100.0, force_cap=40.0),
     )
     task_feature_dim = 3 + 2 + 4 * MAX_DISTRACTORS + 3
 

@@ -33,9 +33,13 @@ a module that fell over is lost (``module_dropped``).
 Randomization at reset (uniform):
 
 * slot centre ``x in [0.42, 0.56]``, ``y in [-0.12, 0.12]`` m, slot yaw in ``[-30, 30]`` deg;
-* module (= tool) yaw: slot yaw + ``[-20, 20]`` deg;
-* module position: horizontal offset 8-15 cm from the slot centre in a random direction
-  (clipped to the workspace), module bottom 5-10 cm above the slot's wall tops.
+* module (= tool) yaw: slot yaw + ``[-0.05, 0.05]`` rad;
+* module position: ``[-2, 2]`` cm in x and y around the slot centre, module bottom 5 cm above
+  the slot's wall tops (HIL-SERL's RAM reset: 5 cm above the target, +-2 cm, +-0.05 rad).
+
+Pose limits (HIL-SERL's ``ABS_POSE_LIMIT`` around the target): the TCP target stays within
++-3 x +-2 cm and -5..+6 cm of the entry pose, roll +-0.01, pitch +-0.1, yaw +-0.4 rad of the
+slot's orientation; 1 cm and 0.06 rad per step at ``|a| = 1``.
 
 Progress (privileged, notes section 7): ``0.3 * alignment + 0.3 * depth / slot_depth +
 0.4 * plunger_travel / 3 mm``, where alignment mixes an approach term (distance of the
@@ -97,6 +101,10 @@ FORCE_CAP = 15.0
 PRESS_CAP = 35.0
 PRESS_RAMP = (0.5, 0.7)  # downward |a_z| over which the z cap ramps FORCE_CAP -> PRESS_CAP
 FORCE_LIMIT = 60.0
+# reset around the slot's entry pose (HIL-SERL's RAM insertion reset)
+RESET_HEIGHT = 0.05
+RESET_XY_NOISE = 0.02
+RESET_YAW_NOISE = 0.05
 
 _FIXTURE = 'contype="4" conaffinity="5"'
 _VISUAL = 'contype="0" conaffinity="0"'
@@ -140,7 +148,16 @@ class RAMInsertionEnv(UR7eTaskEnv):
     instruction = "Insert the RAM module into the slot and press it down until it latches."
     horizon = 100
     scene_camera = ((0.78, -0.48, 0.3), (0.48, 0.0, 0.035))
+    #: HIL-SERL's RAM insertion (``examples/experiments/ram_insertion/config.py``): 1 cm and
+    #: 0.06 rad per step, the pose bounded around the slot's entry pose to +-3 x +-2 cm, roll
+    #: +-0.01, pitch +-0.1, yaw +-0.4 rad. Deviation: z from -5 cm (HIL-SERL -1 cm) to +6 cm
+    #: (+5 cm), because pressing home here needs the impedance target ~35 mm below the TCP
+    #: (35 N = 1000 N/m x 35 mm) once the module is ~10 mm into the slot.
     default_control = ControlConfig(
+        pos_scale=0.01,
+        rot_scale=0.06,
+        anchor_box=((-0.03, -0.02, -0.05), (0.03, 0.02, 0.06)),
+        rot_limits=(0.01, 0.1, 0.4),
         max_pos_error=0.035,
         gains=ImpedanceGains(stiffness=1000.0, damping=80.0, force_cap=FORCE_CAP),
     )
@@ -162,6 +179,11 @@ class RAMInsertionEnv(UR7eTaskEnv):
         #: as in insertion setups whose policy does not control the gripper)
         self.allow_release = bool(allow_release)
         super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode, control=control)
+
+    @property
+    def uses_gripper(self) -> bool:  # type: ignore[override]
+        """The gripper matters only if opening it releases the module."""
+        return self.allow_release
 
     # ------------------------------------------------------------------ scene
     def _scene_parts(self) -> dict[str, str]:
@@ -277,20 +299,23 @@ class RAMInsertionEnv(UR7eTaskEnv):
         self._set_latch_visuals(closed=False)
         m.actuator_forcerange[self._imp_z] = (-FORCE_CAP, FORCE_CAP)
         self.data.qpos[self._plunger_qadr] = 0.0
-        myaw = syaw + rng.uniform(-math.radians(20), math.radians(20))
-        lo = np.asarray(self.control.workspace_low) + 0.03
-        hi = np.asarray(self.control.workspace_high) - 0.03
-        for _ in range(100):
-            r = rng.uniform(0.08, 0.15)
-            phi = rng.uniform(-math.pi, math.pi)
-            xy = np.array([sx + r * math.cos(phi), sy + r * math.sin(phi)])
-            if (xy >= lo[:2]).all() and (xy <= hi[:2]).all():
-                break
-        xy = np.clip(xy, lo[:2], hi[:2])
-        z = MB_TOP + WALL_TOP + rng.uniform(0.05, 0.10) + MODULE_HALF[2] + HOLD_OFFSET
+        # HIL-SERL's reset: 5 cm above the target, +-2 cm in x / y, +-0.05 rad of yaw
+        myaw = syaw + rng.uniform(-RESET_YAW_NOISE, RESET_YAW_NOISE)
+        entry = self._entry_tcp(sx, sy)
+        xy = entry[:2] + rng.uniform(-RESET_XY_NOISE, RESET_XY_NOISE, size=2)
+        z = entry[2] + RESET_HEIGHT
         self._contact_force = 0.0
         self._housing_force = 0.0
         return np.array([xy[0], xy[1], z]), top_down_mat(myaw), 1.0
+
+    @staticmethod
+    def _entry_tcp(sx: float, sy: float) -> np.ndarray:
+        """TCP position with the held, upright module's bottom centred on the slot's wall tops."""
+        return np.array([sx, sy, MB_TOP + WALL_TOP + MODULE_HALF[2] + HOLD_OFFSET])
+
+    def _pose_anchor(self) -> tuple[np.ndarray, np.ndarray]:
+        sx, sy = self.model.body_pos[self._slot_bid][:2]
+        return self._entry_tcp(sx, sy), top_down_mat(self._slot_yaw)
 
     def _after_arm_reset(self, rng: np.random.Generator) -> None:
         d = self.data

@@ -333,7 +333,13 @@ class TubeInsertionEnv(UR7eTaskEnv):
     instruction: ClassVar[str] = "Insert the plug at the end of the tube into the port."
     horizon: ClassVar[int] = 120
     scene_camera: ClassVar[tuple] = ((0.92, -0.30, 0.30), (0.48, 0.02, 0.06))
+    #: pose limits: a 43 x 52 x 17 cm box over the port, the clamp and the tube's reach; roll /
+    #: pitch +-0.08 rad around the level tool (the reset tilts up to 6 deg, the expert levels it),
+    #: yaw +-0.2 rad around the reset yaw (the expert turns <= 2 deg)
     default_control: ClassVar[ControlConfig] = ControlConfig(
+        workspace_low=(0.27, -0.26, 0.03),
+        workspace_high=(0.70, 0.26, 0.20),
+        rot_limits=(0.08, 0.08, 0.2),
         gains=ImpedanceGains(stiffness=1000.0, damping=80.0, force_cap=FORCE_CAP),
     )
     #: port position (3: centre of the port top), port yaw cos/sin (2), plug tip in the
@@ -437,11 +443,15 @@ class TubeInsertionEnv(UR7eTaskEnv):
         mujoco.mju_axisAngle2Quat(qt, axis, tilt)
         mujoco.mju_quat2Mat(rt, qt)
         mat = rt.reshape(3, 3) @ top_down_mat(yaw)
+        self._level_mat = top_down_mat(yaw)
         self._spiral_theta = 0.0
         self._stall_steps = 0
         self._last_expert_step = -10
         self._force = (0.0, 0.0)
         return tcp, mat, 1.0
+
+    def _pose_anchor(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.controller.tcp_pos, self._level_mat
 
     def place_port(self, pos: np.ndarray, yaw: float = 0.0) -> None:
         """Move the port (its axis at ``pos`` on the table, turned by ``yaw``).

@@ -168,13 +168,17 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
     instruction: ClassVar[str] = "wipe the marked region off the whiteboard with the eraser"
     horizon: ClassVar[int] = 200
     scene_camera: ClassVar[tuple] = ((0.25, -0.75, 0.62), (0.6, 0.0, 0.2))
+    #: pose limits: a 27 x 44 x 26 cm box in front of the board; roll / pitch / yaw +-0.1 rad
+    #: around the untilted wiping orientation (the reset tilts up to 8 deg, the expert levels it)
     default_control: ClassVar[ControlConfig] = ControlConfig(
-        workspace_low=(0.20, -0.40, 0.0),
-        workspace_high=(0.72, 0.40, 0.45),
+        workspace_low=(0.45, -0.22, 0.14),
+        workspace_high=(0.72, 0.22, 0.40),
+        rot_limits=(0.1, 0.1, 0.1),
         max_pos_error=0.04,
         gains=ImpedanceGains(stiffness=800.0, damping=70.0, force_cap=30.0),
     )
     task_feature_dim: ClassVar[int] = 16
+    uses_gripper: ClassVar[bool] = False  # the eraser is held for the whole episode
     needs_substep_hook: ClassVar[bool] = True
 
     # ------------------------------------------------------------------ scene
@@ -277,6 +281,9 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
         mat = tilt @ _WIPE_MAT
         self._start_pose = (pos, mat)
         return pos, mat, 1.0
+
+    def _pose_anchor(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._start_pose[0], _WIPE_MAT
 
     def _after_arm_reset(self, rng: np.random.Generator) -> None:
         m, d = self.model, self.data
