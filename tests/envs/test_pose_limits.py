@@ -79,7 +79,7 @@ def test_invalid_limits_raise(bad):
 
 EXPECTED_ACTIVE = {
     "PickEggplant": (0, 1, 2, 5, 6),
-    "TubeInsertion": (0, 1, 2, 5, 6),
+    "TubeInsertion": (0, 1, 2, 5),  # plug kept in hand (allow_release=False)
     "RAMInsertion": (0, 1, 2, 5),  # gripper kept closed (allow_release=False)
     "WipeWhiteboard": (0, 1, 2),
     "FoldTowel": (0, 1, 2, 6),

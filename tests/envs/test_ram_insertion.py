@@ -76,10 +76,10 @@ def test_registry_spaces_and_info(env):
     assert isinstance(info["plunger_travel"], float) and isinstance(info["near_miss"], bool)
     assert 0.0 <= info["progress"] < 0.2 and not info["success"] and not info["unsafe"]
     assert u.eq_is_active("grasp") and not u.eq_is_active("seat")
-    # the module hangs in the closed hand, 5-10 cm above the slot, 8-15 cm away from it
+    # the module hangs in the closed hand, 5 cm above the slot, within +-2 cm of it (HIL-SERL's reset)
     g = u._geometry()
-    assert 0.05 - 1e-3 <= g["bottom"][2] - WALL_TOP <= 0.10 + 1e-3
-    assert 0.08 - 1e-3 <= math.hypot(*g["bottom"][:2]) <= 0.15 + 1e-3
+    assert g["bottom"][2] - WALL_TOP == pytest.approx(0.05, abs=2e-3)
+    assert math.hypot(*g["bottom"][:2]) <= 0.02 * math.sqrt(2) + 2e-3
     assert u.controller.gripper_width == pytest.approx(2 * MODULE_HALF[1], abs=2e-4)
 
 
@@ -195,7 +195,7 @@ def test_unsafe_when_twisting_an_inserted_module(env):
     info = _weak_expert(env, steps=30)
     assert info["near_miss"] and not info["unsafe"]
     for _ in range(8):
-        _, _, _, trunc, info = _step(env, [0, 0, 0, 1.0, 0, 0, 1.0])
+        _, _, _, trunc, info = _step(env, [0, 0, 0, 0, 0, 1.0, 1.0])  # yaw: roll is limited to 0.01 rad
         assert not trunc
         if info["unsafe"]:
             break

@@ -125,7 +125,8 @@ def test_jammed_on_the_rim_and_progress_stalls(env):
     assert not info["unsafe"]  # the 20 N force cap holds
 
 
-def test_release_drops_the_plug_and_expert_regrasps(env):
+def test_release_drops_the_plug_and_expert_regrasps():
+    env = TubeInsertionEnv(allow_release=True)  # the default keeps the hand closed on the plug
     env.reset(seed=2)
     for _ in range(12):  # the expert brings the plug over the port
         info = env.step(env.expert_action())[4]
@@ -144,6 +145,14 @@ def test_release_drops_the_plug_and_expert_regrasps(env):
         if terminated or truncated:
             break
     assert held_again and terminated and info["success"]
+    env.close()
+
+
+def test_default_env_keeps_the_plug_in_hand(env):
+    env.reset(seed=2)
+    info = _step(env, [0, 0, 0, 0, 0, 0, -1.0], 3)[4]
+    assert info["plug_held"] and not info["plug_dropped"]
+    assert env.active_action_dims == (0, 1, 2, 5)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

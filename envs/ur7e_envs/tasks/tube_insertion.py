@@ -318,6 +318,10 @@ class TubeInsertionEnv(UR7eTaskEnv):
         image_size: camera resolution in pixel modes.
         render_mode: ``None`` or ``"rgb_array"``.
         control: override of :attr:`default_control`.
+        allow_release: a gripper command ``< 0`` releases the plug. Default ``False``: the
+            hand stays closed on it (HIL-SERL's ``GripperCloseEnv`` for insertion, as in
+            RAMInsertion), so exploration cannot drop the plug onto the table, from where
+            re-grasping needs tool rotations the pose limits forbid.
 
     Examples:
         >>> env = TubeInsertionEnv()
@@ -348,6 +352,16 @@ class TubeInsertionEnv(UR7eTaskEnv):
     task_feature_dim: ClassVar[int] = 14
 
     # ------------------------------------------------------------------ scene
+    def __init__(self, obs_mode: str = "state", image_size: int = 128, render_mode: str | None = None,
+                 control: ControlConfig | None = None, *, allow_release: bool = False):
+        self.allow_release = bool(allow_release)
+        super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode, control=control)
+
+    @property
+    def uses_gripper(self) -> bool:  # type: ignore[override]
+        """The gripper matters only if opening it releases the plug."""
+        return self.allow_release
+
     def _scene_parts(self) -> dict[str, str]:
         assets = """
 <material name="port" rgba="0.55 0.6 0.68 1"/>
@@ -543,7 +557,7 @@ class TubeInsertionEnv(UR7eTaskEnv):
     def _before_physics(self, action: np.ndarray) -> None:
         self._clamp_target_tilt()
         if self.plug_held:
-            if action[6] < -GRIPPER_THRESHOLD:
+            if action[6] < -GRIPPER_THRESHOLD and self.allow_release:
                 self._set_held(False)
             else:
                 self.data.ctrl[self._grip_act] = self._hold_ctrl  # stay closed on the block
