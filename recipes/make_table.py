@@ -1,9 +1,20 @@
-"""Write the paper's Table 1 layout from run results, with the paper's numbers beside ours.
+"""Write the paper's Table 1 layout and the per-seed table from the run records, the paper's numbers beside ours.
 
-    python recipes/make_table.py --runs runs --out runs/table1.md --curves runs/curves
+    python recipes/make_table.py --results docs/results/runs.json --readme README.md --curves docs/results
+
+Table 1 (SR mean over seeds, IR pooled over seeds, ours / paper per task) and the per-seed
+details of ``--seed-method`` (SR, IR by thirds, training success, best progress of failed
+evaluation episodes, wall-clock) are generated from ``--results`` (the JSON list every training
+run appends to, see ``uniintervene_trl/results.py``). The latest record per (method, task, seed)
+wins; ``--filter key=value`` (a record field or a flattened config key, e.g. ``sac.n_step=3``;
+repeatable) and ``--since-commit C`` select the records first.
+
+``--readme README.md`` replaces the text between ``<!-- table1:begin -->`` and
+``<!-- table1:end -->`` (Table 1) and between ``<!-- <seed-method>_seeds:begin -->`` and
+``<!-- <seed-method>_seeds:end -->`` (the per-seed table) in that file, atomically.
 
 ``--curves DIR`` also writes learning curves (training success, IR, evaluation SR vs env steps)
-of every ``<runs>/<method>/<task>`` to ``DIR/<method>_<task>.png``.
+of every ``<runs>/<method>/<task>`` run folder to ``DIR/<method>_<task>.png``.
 
     python recipes/make_table.py --critic --runs runs --out runs/critic.md
 
@@ -17,38 +28,97 @@ from __future__ import annotations
 import argparse
 import glob
 import os
+import sys
 
-from uniintervene_trl.metrics import TASK_ORDER, format_critic_table, format_table1
+from uniintervene_trl.metrics import TASK_ORDER, format_critic_table
+from uniintervene_trl.results import (
+    DEFAULT_RESULTS,
+    ResultsError,
+    atomic_write_text,
+    flatten_dict,
+    load_runs,
+    replace_marked_section,
+    select_runs,
+)
+from uniintervene_trl.tables import METHOD_ORDER, format_seed_table, format_table1_runs
+
+
+def _default_settings() -> dict:
+    """Flattened defaults a filter on a config key falls back to (HIL runs: HILConfig; BC: BCConfig)."""
+    import dataclasses
+
+    from uniintervene_trl.objectives import BCConfig
+    from uniintervene_trl.trainers import HILConfig
+
+    return {**flatten_dict(dataclasses.asdict(BCConfig())), **flatten_dict(HILConfig().to_dict())}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--runs", default="runs")
-    p.add_argument("--methods", nargs="+", default=["bc", "hil_serl"])
-    p.add_argument("--out", default=None)
+    p.add_argument("--results", default=DEFAULT_RESULTS, help="the run records (default %(default)s)")
+    p.add_argument("--runs", default="runs", help="run folders (for --curves and --critic)")
+    p.add_argument("--methods", nargs="+", default=None,
+                   help="Table 1 rows and --curves methods (default: the methods in the records)")
+    p.add_argument("--seed-method", default="hil_serl", help="the method of the per-seed table")
+    p.add_argument("--filter", action="append", default=[], metavar="KEY=VALUE",
+                   help="keep records whose field or config key equals VALUE (repeatable)")
+    p.add_argument("--since-commit", default=None, help="keep records of this commit or later ones")
+    p.add_argument("--out", default=None, help="also write the tables to this markdown file")
+    p.add_argument("--readme", default=None, help="replace the marked tables in this file (e.g. README.md)")
     p.add_argument("--curves", default=None, help="folder for learning-curve PNGs")
     p.add_argument("--critic", action="store_true", help="the value-risk critic table instead of Table 1")
     p.add_argument("--intervention-dirs", nargs="+", default=None,
                    help="with --critic: intervention roots, one per training seed (default <runs>/intervention)")
     args = p.parse_args()
+    methods = args.methods
     if args.critic:
-        table = format_critic_table(os.path.join(args.runs, "value"),
-                                    args.intervention_dirs or [os.path.join(args.runs, "intervention")])
+        if args.readme:
+            p.error("--readme fills Table 1 and the per-seed table; it does not take --critic")
+        text = format_critic_table(os.path.join(args.runs, "value"),
+                                   args.intervention_dirs or [os.path.join(args.runs, "intervention")])
+        print(text)
     else:
-        table = format_table1(args.runs, args.methods)
-    print(table)
+        try:
+            defaults = _default_settings() if args.filter else None
+            runs = select_runs(load_runs(args.results), args.filter, since_commit=args.since_commit,
+                               defaults=defaults)
+        except ResultsError as e:
+            sys.exit(f"make_table.py: {e}")
+        if not runs:
+            sys.exit(f"make_table.py: no record of {args.results} matches the selection "
+                     f"(--filter {args.filter}, --since-commit {args.since_commit})")
+        commits = sorted({r["commit"] for r in runs if r.get("commit")})
+        provenance = (f"Generated by `recipes/make_table.py` from `{args.results}`: {len(runs)} runs"
+                      + (f", commits {', '.join(commits)}" if commits else "") + ".")
+        table1 = format_table1_runs(runs, methods) + "\n\n" + provenance
+        seeds = format_seed_table(runs, args.seed_method) if any(r["method"] == args.seed_method for r in runs) \
+            else None
+        text = table1 + ("\n\n" + seeds if seeds else "")
+        print(text)
+        if args.readme:
+            try:
+                with open(args.readme) as f:
+                    doc = f.read()
+                doc = replace_marked_section(doc, "table1", table1)
+                if seeds:
+                    doc = replace_marked_section(doc, f"{args.seed_method}_seeds", seeds)
+            except (OSError, ResultsError) as e:
+                sys.exit(f"make_table.py: {args.readme}: {e} (nothing was written)")
+            atomic_write_text(args.readme, doc)
+            print(f"updated {args.readme}")
+        methods = methods or [m for m in METHOD_ORDER if any(r["method"] == m for r in runs)] + sorted(
+            {r["method"] for r in runs} - set(METHOD_ORDER))
     if args.out:
-        with open(args.out, "w") as f:
-            f.write(table + "\n")
+        atomic_write_text(args.out, text + "\n")
     if args.curves:
         from uniintervene_trl.viz import plot_learning_curves
 
-        for method in args.methods:
+        for method in methods or ["bc", "hil_serl"]:
             for task in TASK_ORDER:
-                runs = sorted(d for d in glob.glob(os.path.join(args.runs, method, task, "seed_*"))
-                              if os.path.isdir(os.path.join(d, "episodes")))
-                if runs:
-                    print(plot_learning_curves(runs, os.path.join(args.curves, f"{method}_{task}.png")))
+                run_dirs = sorted(d for d in glob.glob(os.path.join(args.runs, method, task, "seed_*"))
+                                  if os.path.isdir(os.path.join(d, "episodes")))
+                if run_dirs:
+                    print(plot_learning_curves(run_dirs, os.path.join(args.curves, f"{method}_{task}.png")))
 
 
 if __name__ == "__main__":

@@ -7,59 +7,156 @@ Each run writes ``<out>/<method>/<task>/seed_<s>/``: ``config.json``, CSV logs, 
 (``episodes/``, the prior-rollouts dataset), ``checkpoints/latest`` and ``results.json``.
 ``--resume`` continues interrupted runs from their latest checkpoint.
 
-``--num-workers N`` collects with a TorchRL ``MultiSyncCollector`` over N env processes
-(``--worker-frames`` steps each per round, then the learner steps and a weight sync); the
-default, 1, collects in this process and is exactly resumable.
+Every finished run appends its record (method, task, seed, steps, SR, IR, IR by thirds,
+training success, wall-clock, non-default config, git commit) to ``--results``
+(default ``docs/results/runs.json``, relative to the working directory; ``--results ''``: none),
+from which ``recipes/make_table.py`` generates the README tables.
+
+Settings left out keep the defaults of ``HILConfig`` / ``SACConfig`` (the dataclasses are the
+one place defaults are defined; ``--help`` shows them). ``--num-workers N`` collects with a
+TorchRL ``MultiSyncCollector`` over N env processes (``--worker-frames`` steps each per round,
+then the learner steps and a weight sync); the default, 1, collects in this process and is
+exactly resumable.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
+import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import ur7e_envs  # noqa: E402
+from ur7e_envs.operator import OperatorConfig  # noqa: E402
 
 from uniintervene_trl.objectives import SACConfig  # noqa: E402
+from uniintervene_trl.results import DEFAULT_RESULTS, append_run, git_commit, run_record  # noqa: E402
 from uniintervene_trl.trainers import METHODS, HILConfig, HILTrainer  # noqa: E402
 
+BOOL = "bool"
+#: (flag, dataclass, field, type or BOOL, choices, help); flags not given leave the field at its default
+CONFIG_FLAGS: list[tuple[str, type, str, object, tuple | None, str]] = [
+    ("--steps", HILConfig, "total_steps", int, None, "env steps of training"),
+    ("--utd", HILConfig, "utd", float, None, "learner steps per env step"),
+    ("--obs-mode", HILConfig, "obs_mode", str, ("state", "pixels", "state+pixels"), "observation mode"),
+    ("--eval-every", HILConfig, "eval_every", int, None, "env steps between evaluations (0: only at the end)"),
+    ("--eval-episodes", HILConfig, "eval_episodes", int, None, "episodes per evaluation"),
+    ("--checkpoint-every", HILConfig, "checkpoint_every", int, None, "env steps between checkpoints"),
+    ("--num-workers", HILConfig, "num_workers", int, None, "collector processes (MultiSyncCollector if > 1)"),
+    ("--worker-frames", HILConfig, "worker_frames", int, None,
+     "env steps per worker per collection round (--num-workers > 1)"),
+    ("--demo-fraction", HILConfig, "demo_fraction", float, None, "share of each batch drawn from the demo buffer"),
+    ("--human-to-online", HILConfig, "human_to_online", BOOL, None,
+     "human steps also go to the online buffer (not only the demo buffer)"),
+    ("--cta-ratio", SACConfig, "cta_ratio", int, None, "critic updates per actor update"),
+    ("--batch-size", SACConfig, "batch_size", int, None, "batch size of each update"),
+    ("--gamma", SACConfig, "gamma", float, None, "discount"),
+    ("--target-entropy", SACConfig, "target_entropy", float, None, "SAC target entropy (default: TorchRL's -dim(A))"),
+    ("--backup-entropy", SACConfig, "backup_entropy", BOOL, None, "entropy bonus in the critic's target"),
+    ("--actor-q-reduction", SACConfig, "actor_q_reduction", str, ("mean", "min"),
+     "how the actor loss reduces the critic ensemble"),
+    ("--n-step", SACConfig, "n_step", int, None, "n-step return of the critic target"),
+    ("--learner", SACConfig, "impl", str, ("fused", "torchrl"), "SAC learner implementation"),
+]
 
-def main() -> None:
+
+def _dest(flag: str) -> str:
+    return flag.lstrip("-").replace("-", "_")
+
+
+def _field_default(cls: type, name: str) -> str:
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            return repr(f.default) if f.default is not dataclasses.MISSING else "see the dataclass"
+    return f"not in this checkout's {cls.__name__}"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (config flags default to None: the dataclass default)."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", nargs="+", choices=ur7e_envs.TASKS, default=list(ur7e_envs.TASKS))
     p.add_argument("--method", default="hil_serl", choices=sorted(METHODS))
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--steps", type=int, default=30_000)
-    p.add_argument("--utd", type=float, default=1.0)
-    p.add_argument("--cta-ratio", type=int, default=2)
-    p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--demos", default="runs/demos", help="folder with one demo sub-folder per task ('' for none)")
-    p.add_argument("--obs-mode", default="state", choices=["state", "pixels", "state+pixels"])
-    p.add_argument("--eval-every", type=int, default=0)
-    p.add_argument("--eval-episodes", type=int, default=20)
-    p.add_argument("--checkpoint-every", type=int, default=5000)
     p.add_argument("--out", default="runs")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--env-kwargs", default="{}", help='task constructor arguments as JSON, e.g. \'{"allow_release": false}\'')
-    p.add_argument("--num-workers", type=int, default=1, help="collector processes (MultiSyncCollector if > 1)")
-    p.add_argument("--worker-frames", type=int, default=HILConfig.worker_frames,
-                   help="env steps per worker per collection round (--num-workers > 1)")
+    p.add_argument("--operator", default=None,
+                   help='OperatorConfig overrides as JSON (HILConfig.operator), e.g. \'{"patience": 10}\'')
+    p.add_argument("--results", default=DEFAULT_RESULTS,
+                   help="JSON list each finished run appends its record to ('' for none; default %(default)s)")
+    for flag, cls, name, typ, choices, text in CONFIG_FLAGS:
+        help_ = f"{text} ({cls.__name__}.{name}, default {_field_default(cls, name)})"
+        if typ is BOOL:
+            p.add_argument(flag, dest=_dest(flag), action=argparse.BooleanOptionalAction, default=None, help=help_)
+        else:
+            p.add_argument(flag, dest=_dest(flag), type=typ, choices=choices, default=None, help=help_)
+    return p
+
+
+def _json_dict(p: argparse.ArgumentParser, flag: str, text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        p.error(f"{flag}: not valid JSON ({e}): {text!r}")
+    if not isinstance(value, dict):
+        p.error(f"{flag} must be a JSON object, got {text!r}")
+    return value
+
+
+def config_overrides(p: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[dict, dict]:
+    """``(HILConfig kwargs, SACConfig kwargs)`` of the flags given; a clear error for unknown fields."""
+    kwargs: dict[type, dict] = {HILConfig: {}, SACConfig: {}}
+    for flag, cls, name, _, _, _ in CONFIG_FLAGS:
+        value = getattr(args, _dest(flag))
+        if value is None:
+            continue
+        names = [f.name for f in dataclasses.fields(cls)]
+        if name not in names:
+            p.error(f"{flag} sets {cls.__name__}.{name}, which this checkout's {cls.__name__} does not have "
+                    f"(its fields: {', '.join(names)}); leave the flag out or update the code")
+        kwargs[cls][name] = value
+    return kwargs[HILConfig], kwargs[SACConfig]
+
+
+def main() -> None:
+    p = build_parser()
     args = p.parse_args()
+    hil_kw, sac_kw = config_overrides(p, args)
+    env_kwargs = _json_dict(p, "--env-kwargs", args.env_kwargs)
+    if args.operator is not None:
+        operator = _json_dict(p, "--operator", args.operator)
+        known = [f.name for f in dataclasses.fields(OperatorConfig)]
+        unknown = sorted(set(operator) - set(known))
+        if unknown:
+            p.error(f"--operator: unknown OperatorConfig field(s) {', '.join(unknown)} (known: {', '.join(known)})")
+        hil_kw["operator"] = operator
+    try:
+        sac = SACConfig(**sac_kw)
+        HILConfig(sac=sac, env_kwargs=env_kwargs, **hil_kw)  # validate once, before any run starts
+    except (TypeError, ValueError) as e:
+        p.error(str(e))
+    defaults = HILConfig().to_dict()
     for task in args.task:
         for seed in args.seeds:
             demo = os.path.join(args.demos, task) if args.demos else None
-            cfg = HILConfig(task=task, method=args.method, obs_mode=args.obs_mode, seed=seed, total_steps=args.steps,
-                            utd=args.utd, demo_path=demo, eval_every=args.eval_every,
-                            eval_episodes=args.eval_episodes, checkpoint_every=args.checkpoint_every,
-                            sac=SACConfig(cta_ratio=args.cta_ratio, batch_size=args.batch_size),
-                            env_kwargs=json.loads(args.env_kwargs), num_workers=args.num_workers,
-                            worker_frames=args.worker_frames)
+            cfg = HILConfig(task=task, method=args.method, seed=seed, demo_path=demo, sac=SACConfig(**sac_kw),
+                            env_kwargs=dict(env_kwargs), **hil_kw)
             run_dir = os.path.join(args.out, args.method, task, f"seed_{seed}")
+            commit, start = git_commit(), time.perf_counter()
             summary = HILTrainer(cfg, run_dir, resume=args.resume).train()
+            wall = time.perf_counter() - start
             print(f"{task} seed {seed}: SR {summary['final_eval']['success_rate']:.0%}  IR {summary['ir']:.1%}  "
-                  f"IR by thirds {[round(x, 3) for x in summary['ir_thirds']]}")
+                  f"IR by thirds {[round(x, 3) for x in summary['ir_thirds']]}  ({wall / 60:.1f} min)")
+            if args.results:
+                extra = {"resumed": True} if args.resume else {}
+                record = run_record(summary, config=cfg.to_dict(), default_config=defaults, wall_clock_s=wall,
+                                    commit=commit, run_dir=run_dir, **extra)
+                n = append_run(args.results, record)
+                print(f"appended run {n} to {args.results}")
 
 
 if __name__ == "__main__":

@@ -89,3 +89,51 @@ def test_format_critic_table_over_seeds(tmp_path):
     table = format_critic_table(str(tmp_path / "none"), [str(tmp_path / "int0"), str(tmp_path / "int1")])
     row = table.splitlines()[2]
     assert row.startswith("| RAMInsertion | -- | -- | -- | 0.850 +- 0.050 / -- / -- / -- (n=2) | 0.850 +- 0.050 |")
+
+
+def _rec(method, task, seed, sr, ir=None, steps=1000, **kw):
+    r = {"method": method, "task": task, "seed": seed, "steps": steps, "sr": sr, "ir": ir, "ir_thirds": None,
+         "training_success": None, "wall_clock_s": 60.0, "config": {}, "commit": "abc1234"}
+    r.update(kw)
+    return r
+
+
+def test_table1_from_run_records():
+    from uniintervene_trl.tables import aggregate_records, format_table1_runs
+
+    runs = [_rec("hil_serl", "PickEggplant", 0, 0.5, ir=0.2, steps=1000, human_steps=200),
+            _rec("hil_serl", "PickEggplant", 1, 1.0, ir=0.4, steps=3000, human_steps=1200),
+            *[_rec("hil_serl", "RAMInsertion", s, sr, ir=0.5, steps=100) for s, sr in ((0, 0.0), (1, 0.25), (2, 0.5))],
+            _rec("bc", "PickEggplant", 0, 0.35, steps=5000, steps_unit="gradient_steps")]
+    agg = aggregate_records(runs[:2])
+    assert agg["sr"] == pytest.approx(0.75) and agg["ir"] == pytest.approx(1400 / 4000) and agg["seeds"] == 2
+    lines = format_table1_runs(runs).splitlines()
+    assert lines[0].startswith("| Method | PickEggplant SR (ours / paper) | PickEggplant IR |")
+    bc, hil = lines[2], lines[3]  # the paper's row order: BC first
+    cells = [c.strip() for c in hil.strip("|").split("|")]
+    assert cells[0] == "HIL-SERL"
+    assert cells[1:3] == ["75* / 90", "35.0 / 28.7"]  # mean SR of 0.5 and 1.0; IR pooled 1400 / 4000
+    assert cells[3:5] == ["-- / 60", "-- / 30.2"]  # no TubeInsertion runs
+    assert cells[5:7] == ["25 / 85", "50.0 / 32.3"]  # 3 seeds: no *
+    assert cells[-2:] == ["50", "42.5"]  # averages over the tasks with runs: (75 + 25) / 2, (35 + 50) / 2
+    assert bc.startswith("| BC (pi0.5-SFT row) | 35* / 95 | -- / -- |")
+    assert len(lines) == 6  # header, rule, 2 methods, blank, footnote
+    only = format_table1_runs(runs, ["hil_serl", "uniintervene"]).splitlines()
+    assert only[3].startswith("| HIL-SERL + UniIntervene | -- / 95 |")
+
+
+def test_seed_table_from_run_records():
+    from uniintervene_trl.tables import format_seed_table
+
+    runs = [_rec("hil_serl", "PickEggplant", s, sr, ir=0.4, steps=30000, ir_thirds=th, training_success=ts,
+                 failed_max_progress=fp, wall_clock_s=w, config=cfg)
+            for s, sr, th, ts, fp, w, cfg in (
+                (1, 1.0, [0.49, 0.41, 0.37], 0.91, None, 1500.0, {"eval_every": 10000, "demo_path": "d/P"}),
+                (0, 0.65, [0.5, 0.44, 0.3], 0.93, 0.25, 1320.0, {"eval_every": 10000, "demo_path": "d/Q"}))]
+    runs.append(_rec("bc", "PickEggplant", 0, 0.3))
+    lines = format_seed_table(runs, "hil_serl").splitlines()
+    assert lines[0].startswith("| Task | seeds | steps | SR (%) | IR by thirds")
+    assert lines[2] == "| PickEggplant | 0 / 1 | 30000 | 65 / 100 | 50-44-30, 49-41-37 | 93 / 91 | 0.25 / -- | 22 / 25 |"
+    assert len(lines) == 5 and "eval_every=10000" in lines[4] and "differing between runs: demo_path" in lines[4]
+    bc = format_seed_table(runs, "bc").splitlines()
+    assert bc[2] == "| PickEggplant | 0 | 1000 | 30 | -- | -- | -- | 1 |"

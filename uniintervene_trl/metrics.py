@@ -67,17 +67,14 @@ def aggregate_runs(results: list[dict]) -> dict:
     return out
 
 
-def format_table1(root: str, methods: Sequence[str] = ("bc", "hil_serl", "fa_rl", "uniintervene")) -> str:
-    """Markdown Table 1 (SR / IR per task and average), ours beside the paper's numbers.
-
-    An SR marked ``*`` comes from fewer than the protocol's 3 seeds.
-    """
+def _table1(aggs: dict[str, dict[str, dict]], methods: Sequence[str]) -> str:
+    """Markdown Table 1 from ``aggs[method][task]`` (:func:`aggregate_runs` / :func:`aggregate_records`)."""
     head = "| Method | " + " | ".join(f"{t} SR (ours / paper) | {t} IR" for t in TASK_ORDER) + " | Avg SR | Avg IR |"
     lines = [head, "|" + "---|" * (2 * len(TASK_ORDER) + 3)]
     for m in methods:
         cells, srs, irs = [], [], []
         for t in TASK_ORDER:
-            agg = aggregate_runs(load_results(root, m, t))
+            agg = aggs.get(m, {}).get(t) or {}
             p_sr, p_ir = PAPER_TABLE1.get(m, {}).get(t, (None, None))
             sr = f"{100 * agg['sr']:.0f}{'' if agg['seeds'] >= 3 else '*'}" if agg else "--"
             ir = f"{100 * agg['ir']:.1f}" if agg.get("ir") is not None else "--"
@@ -94,6 +91,17 @@ def format_table1(root: str, methods: Sequence[str] = ("bc", "hil_serl", "fa_rl"
     lines.append("SR: % of 20 held-out evaluation episodes (deterministic policy, no takeovers), mean over seeds; "
                  "IR: human steps / all steps over the training runs; * fewer than 3 seeds.")
     return "\n".join(lines)
+
+
+def format_table1(root: str, methods: Sequence[str] = ("bc", "hil_serl", "fa_rl", "uniintervene")) -> str:
+    """Markdown Table 1 (SR / IR per task and average) from run folders, ours beside the paper's numbers.
+
+    Reads ``<root>/<method>/<task>/seed_*/results.json``; the README's table comes from
+    ``docs/results/runs.json`` instead (:func:`~uniintervene_trl.tables.format_table1_runs`).
+    An SR marked ``*`` comes from fewer than the protocol's 3 seeds.
+    """
+    aggs = {m: {t: aggregate_runs(load_results(root, m, t)) for t in TASK_ORDER} for m in methods}
+    return _table1(aggs, methods)
 
 
 # ------------------------------------------------------------------ offline critic metrics

@@ -25,8 +25,16 @@ def workdir(tmp_path_factory):
     return str(tmp_path_factory.mktemp("recipes"))
 
 
+def _records(path):
+    with open(path) as f:
+        return json.load(f)
+
+
 def test_demos_bc_hil_evaluate_table(workdir):
+    from uniintervene_trl.results import RUN_FIELDS, git_commit, load_runs
+
     task = "RAMInsertion"  # the shortest expert episodes
+    results = os.path.join(workdir, "results", "runs.json")  # never the repo's docs/results
     out = _run("collect_demos.py", "--task", task, "--num", "3", "--out", "runs/demos", cwd=workdir)
     assert "3 demos" in out
     # refuses to overwrite existing demos
@@ -35,30 +43,120 @@ def test_demos_bc_hil_evaluate_table(workdir):
                             "--num", "3", "--out", "runs/demos"], cwd=workdir, env=env, capture_output=True, text=True)
     assert again.returncode != 0 and "already holds demos" in again.stderr
     out = _run("train_bc.py", "--task", task, "--demos", "runs/demos", "--out", "runs/bc", "--seeds", "0",
-               "--steps", "100", "--eval-episodes", "2", cwd=workdir)
+               "--steps", "100", "--eval-episodes", "2", "--results", results, cwd=workdir)
     assert "SR" in out
+    [bc] = _records(results)
+    assert set(RUN_FIELDS) <= set(bc)
+    assert (bc["method"], bc["task"], bc["seed"], bc["steps"], bc["steps_unit"]) == ("bc", task, 0, 100, "gradient_steps")
+    assert bc["sr"] in (0.0, 0.5, 1.0) and bc["ir"] is None and bc["ir_thirds"] is None and bc["training_success"] is None
+    assert bc["config"] == {"steps": 100, "eval_episodes": 2} and bc["wall_clock_s"] > 0
+    head = git_commit()
+    assert (bc["commit"] or "").removesuffix("-dirty") == (head or "").removesuffix("-dirty")
     out = _run("train_hil.py", "--task", task, "--seeds", "0", "--steps", "200", "--demos", "runs/demos",
-               "--out", "runs", "--eval-episodes", "2", "--checkpoint-every", "100", "--batch-size", "32", cwd=workdir)
-    assert "IR" in out
+               "--out", "runs", "--eval-episodes", "2", "--checkpoint-every", "100", "--batch-size", "32",
+               "--gamma", "0.95", "--demo-fraction", "0.25", "--operator", '{"patience": 6}',
+               "--results", results, cwd=workdir)
+    assert "IR" in out and "appended run 2" in out
     run = os.path.join(workdir, "runs", "hil_serl", task, "seed_0")
     with open(os.path.join(run, "results.json")) as f:
         res = json.load(f)
     assert res["env_steps"] >= 200 and 0.0 <= res["ir"] <= 1.0
+    with open(os.path.join(run, "config.json")) as f:
+        cfg = json.load(f)
+    assert cfg["sac"]["gamma"] == 0.95 and cfg["sac"]["batch_size"] == 32 and cfg["demo_fraction"] == 0.25
+    assert cfg["operator"] == {"patience": 6} and cfg["sac"]["cta_ratio"] == 2  # not given: the default
+    bc2, hil = load_runs(results)  # validates every record
+    assert bc2 == bc
+    assert (hil["method"], hil["task"], hil["seed"], hil["steps"], hil["steps_unit"]) == (
+        "hil_serl", task, 0, res["env_steps"], "env_steps")
+    assert hil["sr"] == res["final_eval"]["success_rate"] and hil["ir"] == pytest.approx(res["ir"])
+    assert hil["ir_thirds"] == pytest.approx(res["ir_thirds"]) and len(hil["ir_thirds"]) == 3
+    assert hil["training_success"] == pytest.approx(res["train_success"]) and hil["wall_clock_s"] > 0
+    assert hil["config"] == {"total_steps": 200, "eval_episodes": 2, "checkpoint_every": 100, "sac.batch_size": 32,
+                             "sac.gamma": 0.95, "demo_fraction": 0.25, "operator.patience": 6,
+                             "demo_path": os.path.join("runs", "demos", task)}
+    assert hil["evals"] == [{"env_step": res["env_steps"], "sr": hil["sr"]}] and hil["run_dir"] == os.path.join(
+        "runs", "hil_serl", task, "seed_0")
     out = _run("evaluate.py", run, "--episodes", "2", cwd=workdir)
     assert json.loads(out.strip().splitlines()[-1])["episodes"] == 2
-    out = _run("make_table.py", "--runs", "runs", "--out", "runs/table1.md", "--curves", "runs/curves", cwd=workdir)
-    assert "HIL-SERL" in out and "85" in out  # the paper's RAM SR beside ours
+    readme = os.path.join(workdir, "README.md")
+    with open(readme, "w") as f:
+        f.write("# r\n<!-- table1:begin -->\nOLD TEXT\n<!-- table1:end -->\nmid\n"
+                "<!-- hil_serl_seeds:begin -->\nOLD TEXT\n<!-- hil_serl_seeds:end -->\nend\n")
+    out = _run("make_table.py", "--results", results, "--runs", "runs", "--out", "runs/table1.md",
+               "--curves", "runs/curves", "--readme", readme, cwd=workdir)
+    sr = f"{100 * hil['sr']:.0f}*"
+    assert f"| HIL-SERL | -- / 90 | -- / 28.7 | -- / 60 | -- / 30.2 | {sr} / 85 | {100 * hil['ir']:.1f} / 32.3 |" in out
+    assert f"| BC (pi0.5-SFT row) | -- / 95 | -- / -- | -- / 30 | -- / -- | {100 * bc['sr']:.0f}* / 10 |" in out
+    with open(readme) as f:
+        doc = f.read()
+    assert "OLD TEXT" not in doc and doc.startswith("# r\n<!-- table1:begin -->\n| Method |") and "\nmid\n" in doc
+    assert f"| {task} | 0 | {hil['steps']} | {100 * hil['sr']:.0f} |" in doc and doc.endswith("<!-- hil_serl_seeds:end -->\nend\n")
     assert os.path.isfile(os.path.join(workdir, "runs", "curves", f"hil_serl_{task}.png"))
+    # a filter on a config key (runs without it had the default) and the missing-marker error
+    out = _run("make_table.py", "--results", results, "--filter", "sac.gamma=0.95", cwd=workdir)
+    assert "| HIL-SERL |" in out and "BC (pi0.5-SFT row)" not in out
+    with open(readme, "w") as f:
+        f.write("no markers\n")
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "make_table.py"), "--results", results,
+                          "--readme", readme], cwd=workdir, env=env, capture_output=True, text=True)
+    assert bad.returncode != 0 and "table1:begin" in bad.stderr
+    with open(readme) as f:
+        assert f.read() == "no markers\n"
+
+
+def test_train_hil_flags_map_to_the_config_dataclasses():
+    import dataclasses
+    import importlib.util
+
+    from uniintervene_trl.objectives import SACConfig
+    from uniintervene_trl.trainers import HILConfig
+
+    spec = importlib.util.spec_from_file_location("train_hil", os.path.join(ROOT, "recipes", "train_hil.py"))
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    p = recipe.build_parser()
+    # nothing given: nothing passed, so the dataclasses' defaults hold
+    assert recipe.config_overrides(p, p.parse_args([])) == ({}, {})
+    flags = {"--gamma": ["0.99"], "--target-entropy": ["-3.5"], "--backup-entropy": [], "--actor-q-reduction": ["min"],
+             "--n-step": ["3"], "--learner": ["torchrl"], "--demo-fraction": ["0.3"], "--no-human-to-online": [],
+             "--cta-ratio": ["4"], "--utd": ["2"]}
+    expect = {"gamma": 0.99, "target_entropy": -3.5, "backup_entropy": True, "actor_q_reduction": "min", "n_step": 3,
+              "impl": "torchrl", "demo_fraction": 0.3, "human_to_online": False, "cta_ratio": 4, "utd": 2.0}
+    sac_fields = {f.name for f in dataclasses.fields(SACConfig)}
+    hil_fields = {f.name for f in dataclasses.fields(HILConfig)}
+    for (flag, values), (name, value) in zip(flags.items(), expect.items()):
+        args = p.parse_args([flag, *values])
+        if name in sac_fields | hil_fields:
+            hil_kw, sac_kw = recipe.config_overrides(p, args)
+            assert (sac_kw if name in sac_fields else hil_kw) == {name: value}, flag
+        else:  # a field this checkout does not have yet: a clear error, no run
+            with pytest.raises(SystemExit):
+                recipe.config_overrides(p, args)
+    with pytest.raises(SystemExit):
+        p.parse_args(["--learner", "other"])
+
+
+def test_train_hil_rejects_bad_operator_overrides(workdir):
+    env = dict(os.environ, MUJOCO_GL="egl")
+    for value, message in (('{"no_such_field": 1}', "unknown OperatorConfig field(s) no_such_field"),
+                           ("[1]", "must be a JSON object"), ("{", "not valid JSON")):
+        out = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "train_hil.py"), "--task", "RAMInsertion",
+                              "--operator", value, "--out", "runs_bad", "--results", "bad.json"], cwd=workdir, env=env,
+                             capture_output=True, text=True, timeout=300)
+        assert out.returncode == 2 and message in out.stderr, out.stderr
+    assert not os.path.exists(os.path.join(workdir, "runs_bad")) and not os.path.exists(os.path.join(workdir, "bad.json"))
 
 
 def test_train_hil_with_two_collector_workers(workdir):
     out = _run("train_hil.py", "--task", "RAMInsertion", "--seeds", "0", "--steps", "60", "--demos", "", "--out", "runs_mp",
                "--eval-episodes", "1", "--checkpoint-every", "0", "--batch-size", "16", "--num-workers", "2",
-               "--worker-frames", "10", "--env-kwargs", '{"max_episode_steps": 20}', cwd=workdir)
+               "--worker-frames", "10", "--env-kwargs", '{"max_episode_steps": 20}', "--results", "", cwd=workdir)
     assert "IR" in out
     with open(os.path.join(workdir, "runs_mp", "hil_serl", "RAMInsertion", "seed_0", "results.json")) as f:
         res = json.load(f)
     assert res["env_steps"] >= 60 and res["env_steps"] % 20 == 0  # whole 20-step episodes only
+    assert not os.path.exists(os.path.join(workdir, "docs"))  # --results '': no record written
 
 
 def test_expert_eval_and_demo(workdir):
