@@ -1,4 +1,4 @@
-"""SACLearner: HIL-SERL's critic-to-actor schedule, Polyak targets, DrQ on pixel keys."""
+"""SACLearner (both implementations): HIL-SERL's critic-to-actor schedule, Polyak targets, DrQ on pixel keys."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from uniintervene_trl.modules import make_sac_modules
 from uniintervene_trl.objectives import SACConfig, SACLearner
 
 SPEC = Bounded(-1.0, 1.0, (7,))
+IMPLS = {"fused": {"compile": False}, "torchrl": {"impl": "torchrl", "backup_entropy": True, "actor_q_reduction": "min"}}
 
 
 def _batch(n, state_dim=4, pixels=0):
@@ -26,13 +27,15 @@ def _batch(n, state_dim=4, pixels=0):
 
 
 def _flat(params):
-    return {k: v.detach().clone() for k, v in params.flatten_keys().items()}
+    return {k: v.detach().clone() for k, v in params.items()}
 
 
+@pytest.mark.parametrize("impl", list(IMPLS))
 @pytest.mark.parametrize("cta_ratio", [1, 2, 3])
-def test_critic_to_actor_ratio(cta_ratio):
+def test_critic_to_actor_ratio(cta_ratio, impl):
     torch.manual_seed(0)
-    learner = SACLearner(*make_sac_modules(SPEC, 4, hidden=(16, 16)), SACConfig(batch_size=8, cta_ratio=cta_ratio))
+    learner = SACLearner(*make_sac_modules(SPEC, 4, hidden=(16, 16)),
+                         SACConfig(batch_size=8, cta_ratio=cta_ratio, **IMPLS[impl]))
     calls = []
     learner.update(lambda n: calls.append(n) or _batch(n))
     learner.update(lambda n: calls.append(n) or _batch(n))
@@ -43,14 +46,16 @@ def test_critic_to_actor_ratio(cta_ratio):
     assert learner.num_updates == 2
 
 
-def test_target_critic_is_a_polyak_average():
+@pytest.mark.parametrize("impl", list(IMPLS))
+def test_target_critic_is_a_polyak_average(impl):
     torch.manual_seed(0)
     tau = 0.1
-    learner = SACLearner(*make_sac_modules(SPEC, 4, hidden=(16, 16)), SACConfig(batch_size=8, cta_ratio=1, tau=tau))
-    before = _flat(learner.loss.target_qvalue_network_params)
+    learner = SACLearner(*make_sac_modules(SPEC, 4, hidden=(16, 16)),
+                         SACConfig(batch_size=8, cta_ratio=1, tau=tau, **IMPLS[impl]))
+    before = _flat(learner.critic_params(target=True))
     learner.update(_batch)
-    online = _flat(learner.loss.qvalue_network_params)
-    after = _flat(learner.loss.target_qvalue_network_params)
+    online = _flat(learner.critic_params())
+    after = _flat(learner.critic_params(target=True))
     for k in before:
         torch.testing.assert_close(after[k], (1 - tau) * before[k] + tau * online[k])
     assert any(not torch.equal(after[k], before[k]) for k in before)
@@ -58,7 +63,7 @@ def test_target_critic_is_a_polyak_average():
 
 def test_drq_shift_applies_to_pixel_keys_only():
     learner = SACLearner(*make_sac_modules(SPEC, 4, "pixels", hidden=(16, 16), image_size=32),
-                         SACConfig(batch_size=4, image_shift=4), pixel_keys=("pixels_scene", "pixels_wrist"))
+                         SACConfig(batch_size=4, image_shift=4, compile=False), pixel_keys=("pixels_scene", "pixels_wrist"))
     batch = _batch(16, pixels=32)
     ref = batch.clone()
     out = learner._augment(batch)
@@ -68,16 +73,32 @@ def test_drq_shift_applies_to_pixel_keys_only():
         assert not torch.equal(out[key], ref[key])
 
 
-def test_tiny_pixel_sac_updates_every_network():
+def test_fused_drq_shift_applies_to_pixel_keys_only():
+    learner = SACLearner(*make_sac_modules(SPEC, 4, "pixels", hidden=(16, 16), image_size=32),
+                         SACConfig(batch_size=4, image_shift=4, compile=False),
+                         pixel_keys=("pixels_scene", "pixels_wrist"))
+    batch = _batch(16, pixels=32)
+    obs, next_obs, action, *_ = learner._tensors(batch)
+    assert torch.equal(obs["observation"], batch["observation"]) and torch.equal(action, batch["action"])
+    assert torch.equal(next_obs["observation"], batch["next", "observation"])
+    for cam in ("pixels_scene", "pixels_wrist"):
+        assert not torch.equal(obs[cam], batch[cam]) and not torch.equal(next_obs[cam], batch["next", cam])
+
+
+@pytest.mark.parametrize("impl", list(IMPLS))
+def test_tiny_pixel_sac_updates_every_network(impl):
     torch.manual_seed(0)
     actor, critic = make_sac_modules(SPEC, 4, "pixels", hidden=(16, 16), image_size=32)
-    learner = SACLearner(actor, critic, SACConfig(batch_size=4), pixel_keys=("pixels_scene", "pixels_wrist"))
-    actor0, critic0 = _flat(learner.loss.actor_network_params), _flat(learner.loss.qvalue_network_params)
-    alpha0 = float(learner.loss.log_alpha.detach())
+    learner = SACLearner(actor, critic, SACConfig(batch_size=4, **IMPLS[impl]),
+                         pixel_keys=("pixels_scene", "pixels_wrist"))
+    if impl == "fused":
+        assert learner.fused.plan is None  # CNN encoders: the critic ensemble is vmapped
+    actor0, critic0 = _flat(dict(actor.named_parameters())), _flat(learner.critic_params())
+    alpha0 = float(learner.log_alpha.detach())
     metrics = learner.update(lambda n: _batch(n, pixels=32))
     assert all(torch.isfinite(torch.tensor(v)) for v in metrics.values())
-    actor1, critic1 = _flat(learner.loss.actor_network_params), _flat(learner.loss.qvalue_network_params)
+    actor1, critic1 = _flat(dict(actor.named_parameters())), _flat(learner.critic_params())
     conv = [k for k in critic1 if "cameras" in k]
     assert conv and any(not torch.equal(critic1[k], critic0[k]) for k in conv)  # the CNN learns too
     assert any(not torch.equal(actor1[k], actor0[k]) for k in actor1)
-    assert float(learner.loss.log_alpha.detach()) != alpha0
+    assert float(learner.log_alpha.detach()) != alpha0

@@ -25,6 +25,7 @@ from .labels import (
     temporal_value_risk,
     value_history,
 )
+from .nstep import nstep_transitions
 from .replay import AGENT, HUMAN, POLICY, InterventionReplayBuffer, tag_transitions
 from .rollouts import (
     PERTURBATION_KEY,
@@ -49,6 +50,7 @@ __all__ = [
     "collect_demos",
     "load_demo_dataset",
     "load_episodes",
+    "nstep_transitions",
     "upgrade_episode_log",
     "select_transition_keys",
     "tag_transitions",

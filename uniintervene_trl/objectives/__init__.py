@@ -31,11 +31,14 @@ from .proxy_value import (
     value_quality,
 )
 from .sac import SACConfig, SACLearner
+from .sac_fused import FusedSAC, tanh_normal_rsample
 
 __all__ = [
     "BCConfig",
     "SACConfig",
     "SACLearner",
+    "FusedSAC",
+    "tanh_normal_rsample",
     "binary_focal_loss",
     "reduce_loss",
     "train_bc",
