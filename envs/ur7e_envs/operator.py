@@ -18,10 +18,30 @@ progress and safety signal:
 4. **Hand-back** once progress has recovered, i.e. risen ``recover_delta`` above
    ``max(best, progress at takeover)`` (after at least ``min_takeover`` steps), or on
    success, or after ``max_takeover`` steps.
+5. **Finishing.** The operator hands control back at most ``max_handbacks`` times per
+   episode (default once). A policy that needs rescuing again after that is not given the
+   robot back: the operator keeps correcting until the task succeeds (or the episode ends).
+   A real HIL-SERL operator does the same: after handing back once and seeing the policy
+   drop the part or push the tool into the board again, they finish the episode, so that
+   early training episodes still reach the reward (HIL-SERL's walkthrough: at least a third
+   of the early episodes should). Without this rule a uniform-random policy, which undoes a
+   correction within a few steps of every hand-back (it lets go of the towel corner, or drags
+   the towel), left FoldTowel at 35% success (20 seeds, ``recipes/operator_eval.py``); with it
+   (and ``min_progress = 0.04``) every task is rescued in >= 97% of 60 seeds.
+
+Safety violations (``info["unsafe"]``, e.g. WipeWhiteboard's eraser pressed above 25 N) do
+not end the episode: the operator notices them at once, takes over after its reaction delay
+and keeps control until progress has recovered (or, after its last hand-back, until
+success). The tasks make such a step recoverable (WipeWhiteboard: markers do not clear while
+the force is above the band, but one over-force step no longer fails the episode).
 
 Defaults follow HIL-SERL practice (``../shared/notes/anchors.md``): let the policy explore
 about 20-30 steps (2-3 s at 10 Hz) before intervening, SpaceMouse deltas with a
 dead-zone (HIL-SERL's intervention test is ``norm > 1e-3``), button-driven gripper.
+``min_progress = 0.04``: a random policy's drift towards the object (FoldTowel's approach
+term) rises by 0.02 about every 15-20 steps and kept the operator watching for 40-50 steps;
+the scripted experts rise by 0.04 at least every 13 steps on every task (100 seeds), so they
+are never taken over.
 
 :class:`OperatorWrapper` exposes it as a Gymnasium wrapper: it executes the operator's
 action while the operator intervenes and reports ``info["intervener"]`` (0 policy,
@@ -64,14 +84,19 @@ class OperatorConfig:
         patience: steps without a progress rise of ``min_progress`` before the operator
             notices stagnation (HIL-SERL: let the policy explore 20-30 steps).
         repeat_patience: patience after a hand-back within the same episode.
-        min_progress: the rise of progress that resets the stagnation clock.
+        min_progress: the rise of progress that resets the stagnation clock (the experts
+            rise by 0.04 within at most 13 steps).
         regress_tolerance: a drop of progress this far below the episode's best counts as
             regression.
         reaction_delay: steps between noticing and taking over (0.3 s at 10 Hz).
         recover_delta: hand back once progress exceeds ``max(best, progress at takeover)``
             by this much.
         min_takeover: minimum takeover length (steps).
-        max_takeover: maximum takeover length (steps); the operator then hands back anyway.
+        max_takeover: maximum takeover length (steps); the operator then hands back anyway
+            (unless it has no hand-back left, see ``max_handbacks``).
+        max_handbacks: how many times per episode the operator hands control back; the
+            takeover after the last hand-back lasts until success or the episode's end
+            (``None``: no limit, every takeover ends by the hand-back rule).
         speed_gain: ``(low, high)`` of the per-takeover gain on the expert's deflection.
         noise_std: standard deviation of the hand noise on the six motion dimensions.
         noise_correlation: AR(1) coefficient of the hand noise (0 = white).
@@ -83,12 +108,13 @@ class OperatorConfig:
 
     patience: int = 20
     repeat_patience: int = 10
-    min_progress: float = 0.02
+    min_progress: float = 0.04
     regress_tolerance: float = 0.15
     reaction_delay: int = 3
     recover_delta: float = 0.35
     min_takeover: int = 8
     max_takeover: int = 40
+    max_handbacks: int | None = 1
     speed_gain: tuple[float, float] = (0.7, 1.0)
     noise_std: float = 0.05
     noise_correlation: float = 0.7
@@ -102,6 +128,8 @@ class OperatorConfig:
                 raise ValueError(f"OperatorConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.reaction_delay < 0:
             raise ValueError(f"OperatorConfig.reaction_delay must be >= 0, got {self.reaction_delay}")
+        if self.max_handbacks is not None and self.max_handbacks < 0:
+            raise ValueError(f"OperatorConfig.max_handbacks must be >= 0 or None, got {self.max_handbacks}")
         if self.min_takeover > self.max_takeover:
             raise ValueError("OperatorConfig.min_takeover must be <= max_takeover")
         lo, hi = self.speed_gain
@@ -150,6 +178,7 @@ class SimulatedOperator:
         self.takeover_steps = 0
         self.takeover_start = 0.0
         self.takeovers = 0
+        self.handbacks = 0
         self.gain = 1.0
         self.noise = np.zeros(6)
         self.reason = ""
@@ -157,6 +186,12 @@ class SimulatedOperator:
     @property
     def intervening(self) -> bool:
         return self.phase == OperatorPhase.INTERVENING
+
+    @property
+    def finishing(self) -> bool:
+        """Whether the operator has no hand-back left (it keeps control until success)."""
+        limit = self.config.max_handbacks
+        return limit is not None and self.handbacks >= limit
 
     def observe(self, progress: float, unsafe: bool, success: bool) -> bool:
         """Update from the latest step; returns whether the operator controls the next step."""
@@ -170,7 +205,8 @@ class SimulatedOperator:
             self.best = max(self.best, p)
             goal = min(1.0, max(self.best_at_takeover, self.takeover_start) + cfg.recover_delta)
             recovered = self.takeover_steps >= cfg.min_takeover and p >= goal
-            if success or recovered or self.takeover_steps >= cfg.max_takeover:
+            timed_out = self.takeover_steps >= cfg.max_takeover
+            if success or (not self.finishing and (recovered or timed_out)):
                 self._hand_back(p)
             return self.intervening
         # watching or reacting
@@ -214,6 +250,7 @@ class SimulatedOperator:
     def _hand_back(self, p: float) -> None:
         self.phase = OperatorPhase.WATCHING
         self.helped = True
+        self.handbacks += 1
         self.reference, self.clock = p, 0
         self.best = max(self.best, p)
 

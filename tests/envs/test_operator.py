@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -77,6 +78,27 @@ def test_hand_back_after_recovery_and_max_takeover():
     assert flags[:9] == [True] * 9 and flags[9] is False
 
 
+def test_operator_finishes_after_its_last_hand_back():
+    cfg = OperatorConfig(patience=3, repeat_patience=3, reaction_delay=0, recover_delta=0.1, min_takeover=1,
+                         max_takeover=5, max_handbacks=1)
+    op = SimulatedOperator(cfg)
+    op.reset(seed=0)
+    _feed(op, [0.2] * 4)
+    assert op.intervening and not op.finishing
+    assert _feed(op, [0.35]) == [False] and op.handbacks == 1 and op.finishing
+    _feed(op, [0.35] * 4)  # the policy stalls again: second takeover
+    assert op.intervening and op.takeovers == 2
+    # recovery and max_takeover no longer hand back: the operator keeps control until success
+    assert all(_feed(op, [0.5, 0.7, 0.7, 0.7, 0.7, 0.7, 0.7, 0.7]))
+    assert op.observe(1.0, False, True) is False and op.phase == OperatorPhase.WATCHING
+    # max_handbacks=None: every takeover ends by the hand-back rule
+    op = SimulatedOperator(dataclasses.replace(cfg, max_handbacks=None))
+    op.reset(seed=0)
+    _feed(op, [0.2] * 4 + [0.35] + [0.35] * 4)
+    assert op.intervening and op.takeovers == 2
+    assert _feed(op, [0.5]) == [False] and op.handbacks == 2 and not op.finishing
+
+
 def test_repeat_patience_is_used_after_a_hand_back():
     cfg = OperatorConfig(patience=10, repeat_patience=3, reaction_delay=0, recover_delta=0.1,
                          min_takeover=1)
@@ -107,7 +129,7 @@ def test_spacemouse_model_noise_deadzone_clip_and_button():
 
 
 @pytest.mark.parametrize("field,value", [("patience", 0), ("reaction_delay", -1), ("speed_gain", (0.0, 1.0)),
-                                         ("noise_correlation", 1.0)])
+                                         ("noise_correlation", 1.0), ("max_handbacks", -1)])
 def test_invalid_config_raises(field, value):
     with pytest.raises(ValueError, match=field):
         OperatorConfig(**{field: value})
@@ -170,3 +192,16 @@ def test_zero_action_policy_gets_rescued(task):
     eps = [run_episode(env, s, policy=lambda obs: np.zeros(7)) for s in seeds]
     assert all(e.interventions > 0 for e in eps)
     assert sum(e.success for e in eps) >= 3, [(e.seed, e.success, e.final_progress) for e in eps]
+
+
+@pytest.mark.parametrize("task", ur7e_envs.TASKS)
+def test_uniform_random_policy_gets_rescued(task):
+    """The default operator saves episodes of a policy acting uniformly at random (README
+    table: >= 95% on 20 seeds per task, ``recipes/operator_eval.py --policy random``)."""
+    env = OperatorWrapper(ur7e_envs.make(task))
+    eps = []
+    for seed in range(3):
+        rng = np.random.default_rng([seed, 7919])
+        eps.append(run_episode(env, seed, policy=lambda obs, rng=rng: rng.uniform(-1.0, 1.0, 7)))
+    assert all(e.interventions > 0 for e in eps)
+    assert all(e.success for e in eps), [(e.seed, e.success, e.final_progress) for e in eps]

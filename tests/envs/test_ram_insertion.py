@@ -36,6 +36,14 @@ def env():
     e.close()
 
 
+@pytest.fixture(scope="module")
+def release_env():
+    """RAMInsertion whose gripper can let go of the module (the default keeps it closed)."""
+    e = ur7e_envs.make("RAMInsertion", allow_release=True)
+    yield e
+    e.close()
+
+
 def _step(env, action):
     return env.step(np.asarray(action, dtype=np.float64))
 
@@ -176,16 +184,18 @@ def test_misaligned_module_is_blocked_and_expert_recovers(env):
 
 
 def test_module_dropped_and_allow_release(env):
+    # default (the env training uses, HIL-SERL's GripperCloseEnv): the hand stays closed
     env.reset(seed=2)
+    assert not env.unwrapped.allow_release and not env.unwrapped.uses_gripper
     for _ in range(5):
         _, _, _, _, info = _step(env, [0, 0, 0, 0, 0, 0, -1.0])
-    assert info["module_dropped"] and not env.unwrapped.eq_is_active("grasp")
-    e = RAMInsertionEnv(allow_release=False)
+    assert not info["module_dropped"] and env.unwrapped.eq_is_active("grasp")
+    e = RAMInsertionEnv(allow_release=True)
     try:
         e.reset(seed=2)
         for _ in range(5):
             _, _, _, _, info = e.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
-        assert not info["module_dropped"] and e.eq_is_active("grasp")
+        assert info["module_dropped"] and not e.eq_is_active("grasp")
     finally:
         e.close()
 
@@ -202,7 +212,8 @@ def test_unsafe_when_twisting_an_inserted_module(env):
     assert info["unsafe"] and info["contact_force"] > FORCE_LIMIT
 
 
-def test_expert_regrasps_a_released_module(env):
+def test_expert_regrasps_a_released_module(release_env):
+    env = release_env
     env.reset(seed=3)
     info = _weak_expert(env, steps=30)
     assert info["near_miss"]

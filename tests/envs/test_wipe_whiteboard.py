@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -24,6 +25,16 @@ from ur7e_envs.tasks.wipe_whiteboard import (  # noqa: E402
 @pytest.fixture(scope="module")
 def env():
     e = ur7e_envs.make("WipeWhiteboard")
+    yield e
+    e.close()
+
+
+@pytest.fixture(scope="module")
+def release_env():
+    """An env whose eraser can be dropped, with a box and rotations that reach the table."""
+    control = dataclasses.replace(WipeWhiteboardEnv.default_control, workspace_low=(0.20, -0.40, 0.0),
+                                  workspace_high=(0.72, 0.40, 0.45), rot_limits=None)
+    e = ur7e_envs.make("WipeWhiteboard", allow_release=True, control=control)
     yield e
     e.close()
 
@@ -181,9 +192,21 @@ def test_success_and_over_force_constructed(env):
     s = u.status
     assert s.unsafe and s.flags["over_force"] and not s.flags["in_band"]
     assert s.flags["max_force"] == pytest.approx(F_MAX + 3.0)
+    assert not u._cleared.any() and s.flags["over_force_steps"] == 1  # pressing too hard clears nothing
     u._cleared[:] = True
-    _apply_force(u, 8.0)  # all wiped, but one step was above F_MAX
-    assert not u.status.success and not u.status.unsafe
+    _apply_force(u, 8.0)  # one step above F_MAX does not doom the episode: wiped is wiped
+    assert u.status.success and not u.status.unsafe
+    assert u.status.flags["max_force"] > F_MAX and u.status.flags["over_force_steps"] == 1
+
+
+def test_gripper_stays_closed_on_the_eraser_by_default(env):
+    env.reset(seed=0)
+    u = env.unwrapped
+    assert not u.allow_release and not u.uses_gripper
+    for _ in range(5):
+        _, _, _, _, info = env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
+        assert info["eraser_held"]
+    assert u.controller.gripper_command_closed
 
 
 def test_lost_contact_flag(env):
@@ -211,9 +234,11 @@ def test_pushing_too_hard_is_unsafe(env):
     assert not info["sim_error"]
 
 
-def test_release_and_regrasp_after_drop(env):
+def test_release_and_regrasp_after_drop(release_env):
+    env = release_env
     env.reset(seed=3)
     u = env.unwrapped
+    assert u.uses_gripper
     _step_until(env, u.expert_action, lambda i: i["cleared_fraction"] > 0.2)
     info = _step_until(env, lambda: np.array([0, 0, 0, 0, 0, 0, -1.0]), lambda i: False, limit=3)
     assert not info["eraser_held"]
@@ -233,7 +258,8 @@ def test_takeover_after_random_actions(env):
         assert info["success"] and not info["sim_error"], seed
 
 
-def test_eraser_against_the_board_is_dragged_off_and_regrasped(env):
+def test_eraser_against_the_board_is_dragged_off_and_regrasped(release_env):
+    env = release_env
     env.reset(seed=0)
     u = env.unwrapped
     env.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))  # let go

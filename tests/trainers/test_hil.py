@@ -81,7 +81,7 @@ def test_missing_or_corrupt_checkpoint_errors_and_leaves_files(tmp_path):
 def test_ir_accounting_on_scripted_takeovers():
     """Zero policy, slow operator, fixed-length takeovers: 5 policy / 4 human steps, repeating."""
     op = dict(patience=5, repeat_patience=5, reaction_delay=0, min_takeover=4, max_takeover=4, min_progress=0.5,
-              recover_delta=1.0, speed_gain=(0.2, 0.2), noise_std=0.0)
+              recover_delta=1.0, speed_gain=(0.2, 0.2), noise_std=0.0, max_handbacks=None)
     from ur7e_envs.operator import OperatorConfig
 
     env = make_env("Reach", operator=OperatorConfig(**op), max_episode_steps=30, episode_seeding=(0, 0))

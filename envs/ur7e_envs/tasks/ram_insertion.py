@@ -24,8 +24,10 @@ bouncing the plunger home. When the plunger has travelled >= 2.8 mm ("home") the
 latches: ``latched`` is set, a module-slot weld is activated (the gripper weld is dropped)
 and the latch visuals close. Success = latched.
 
-Grasp: while the module is held, a gripper command ``>= 0`` keeps the fingers closed on it
-(command ``< 0`` opens them and releases the weld; ``allow_release=False`` disables that).
+Grasp: by default the hand stays closed on the module whatever the gripper command
+(``allow_release=False``, HIL-SERL's ``GripperCloseEnv``, the env training uses: a random
+policy opens the gripper on a quarter of its steps, and a dropped module is lost). With
+``allow_release=True`` a gripper command ``< 0`` opens the fingers and releases the weld.
 The held module's weight is compensated like a configured payload. A released module standing upright in
 the slot can be re-grasped (closing the fingers around its top re-activates the weld);
 a module that fell over is lost (``module_dropped``).
@@ -130,9 +132,9 @@ class RAMInsertionEnv(UR7eTaskEnv):
         image_size: camera resolution in pixel modes.
         render_mode: ``None`` or ``"rgb_array"``.
         control: override of :attr:`default_control`.
-        allow_release: a gripper command ``< 0`` opens the hand and releases the module
-            (default); ``False`` keeps the module clamped whatever the gripper command
-            (random exploration then cannot drop it).
+        allow_release: a gripper command ``< 0`` opens the hand and releases the module;
+            ``False`` (default, HIL-SERL's ``GripperCloseEnv``) keeps the module clamped
+            whatever the gripper command (random exploration then cannot drop it).
 
     Examples:
         >>> env = RAMInsertionEnv()
@@ -173,7 +175,7 @@ class RAMInsertionEnv(UR7eTaskEnv):
         render_mode: str | None = None,
         control: ControlConfig | None = None,
         *,
-        allow_release: bool = True,
+        allow_release: bool = False,
     ):
         #: a gripper command < 0 releases the module (False: the gripper stays closed on it,
         #: as in insertion setups whose policy does not control the gripper)

@@ -8,11 +8,22 @@ after notes/mujoco.md section 5:
   ``x = BOARD_X`` (normal ``-x``, facing the robot); the arm wipes with the tool pointing
   horizontally along ``+x``;
 * the eraser: a 50 x 24 x 24 mm felt bar held across its width by the closed gripper
-  (weld equality while the gripper command is closed, released when it opens);
+  (weld equality). By default the hand stays closed on it whatever the gripper command
+  (``allow_release=False``, HIL-SERL's ``GripperCloseEnv``: the tool is held for the whole
+  episode, and the pose limits keep the TCP >= 14 cm above the table, where a dropped eraser
+  lies out of reach); with ``allow_release=True`` opening the gripper drops it;
 * the marked region: a grid of visual-only marker geoms (``contype 0``) on the board.
   A marker clears while its centre lies inside the eraser face touching the board (within
   ``CLEAR_GAP`` of the face plane) *and* the eraser-board normal force averaged over the
-  control period is at least ``F_MIN``; cleared markers turn transparent.
+  control period is in the band ``[F_MIN, F_MAX]``; cleared markers turn transparent.
+
+Over-force: a control step whose averaged normal force exceeds ``F_MAX`` is a safety
+violation (``info["unsafe"]``, ``over_force``; counted in ``over_force_steps``) and clears
+nothing, but does not fail the episode: the simulated operator takes over at once (after its
+reaction delay) and the wipe can still be completed. Earlier, success required that *no*
+step of the episode exceeded ``F_MAX``, so a single early over-force step silently doomed the
+whole 200-step episode (eraser clamped, uniform-random policy with the operator: 9 of 20 episodes
+wiped 100% of the region and still failed).
 
 The eraser-board force comes from a MuJoCo ``contact`` sensor (computed in C) summed over
 the physics substeps, because box-on-box contacts flicker while sliding (notes section 5):
@@ -30,7 +41,7 @@ import numpy as np
 
 from ..base import TaskStatus, UR7eTaskEnv, top_down_mat
 from ..control import ControlConfig, rotation_angle_between
-from ..robot import GRIPPER_STROKE, ImpedanceGains, solve_ik
+from ..robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains, solve_ik
 
 __all__ = [
     "BOARD_X",
@@ -113,11 +124,20 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
     10 x 7 grid of markers over 15 x 10 cm, and a 50 x 24 x 24 mm eraser held in the
     closed gripper, its 50 x 24 mm felt face 22 mm past the TCP. Control: K = 800 N/m,
     30 N force cap, target within 4 cm of the TCP (so a policy can push past ``F_MAX``),
-    TCP box x in [0.2, 0.72], y in [-0.4, 0.4], z in [0, 0.45]; a task joint limit keeps
+    pose limits in :attr:`default_control`; a task joint limit keeps
     wrist 2 in [-pi + 0.3, -0.3] (off its singularities, so random rotations cannot flip
-    the wrist into a configuration that swings it into the board). Opening the gripper
-    (``a[6] < -0.5``) drops the eraser; closing the pads around it (top-down) re-welds it
-    in whatever pose it was grasped.
+    the wrist into a configuration that swings it into the board). The hand stays closed on
+    the eraser (default); with ``allow_release=True`` opening the gripper (``a[6] < -0.5``)
+    drops it and closing the pads around it (top-down) re-welds it in whatever pose it was
+    grasped (regrasping from the table needs a ``control`` whose box reaches the table).
+
+    Args:
+        obs_mode: ``"state"``, ``"pixels"`` or ``"state+pixels"``.
+        image_size: camera resolution in pixel modes.
+        render_mode: ``None`` or ``"rgb_array"``.
+        control: override of :attr:`default_control`.
+        allow_release: a gripper command ``< -0.5`` opens the hand and drops the eraser;
+            ``False`` (default) keeps it clamped whatever the command.
 
     Reset ranges (``rng`` = the env's ``np_random``):
 
@@ -127,16 +147,16 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
       board), y = region y + U(-0.10, 0.10), z ~ U(0.19, 0.34);
     * the eraser is in the closed hand (weld active).
 
-    Success: >= 95 % of the markers cleared and no control step with an averaged
-    eraser-board normal force above ``F_MAX`` = 25 N. A marker clears while it lies inside
-    the eraser face (within 3 mm of its plane) and the force averaged over the control
-    period is >= ``F_MIN`` = 3 N.
+    Success: >= 95 % of the markers cleared. A marker clears while it lies inside the
+    eraser face (within 3 mm of its plane) and the force averaged over the control period
+    is in the band ``F_MIN`` = 3 N to ``F_MAX`` = 25 N. A step above ``F_MAX`` is unsafe
+    and clears nothing (module docstring: it no longer fails the episode).
 
     Flags in ``info``: ``cleared_fraction``, ``mean_normal_force`` (this step, N),
     ``max_force`` (episode, N), ``in_band`` (F_MIN <= F <= F_MAX), ``over_force`` (this
-    step above F_MAX; also ``unsafe``), ``lost_contact`` (had contact, then < F_MIN for
-    >= 3 steps while markers remain), ``eraser_held``, ``marker_distance`` (eraser face
-    to the nearest remaining marker, m).
+    step above F_MAX; also ``unsafe``), ``over_force_steps`` (episode count),
+    ``lost_contact`` (had contact, then < F_MIN for >= 3 steps while markers remain),
+    ``eraser_held``, ``marker_distance`` (eraser face to the nearest remaining marker, m).
 
     Progress: ``0.1 * approach + 0.9 * cleared_fraction`` where ``approach`` (best so far
     in the episode) is ``0.6 * (1 - tanh(d / 8 cm)) + 0.4 * min(F / F_MIN, 1)`` with ``d``
@@ -178,8 +198,26 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
         gains=ImpedanceGains(stiffness=800.0, damping=70.0, force_cap=30.0),
     )
     task_feature_dim: ClassVar[int] = 16
-    uses_gripper: ClassVar[bool] = False  # the eraser is held for the whole episode
     needs_substep_hook: ClassVar[bool] = True
+
+    def __init__(
+        self,
+        obs_mode: str = "state",
+        image_size: int = 128,
+        render_mode: str | None = None,
+        control: ControlConfig | None = None,
+        *,
+        allow_release: bool = False,
+    ):
+        #: a gripper command < 0 drops the eraser (default False: the hand stays closed on it
+        #: whatever the command, as HIL-SERL's ``GripperCloseEnv``)
+        self.allow_release = bool(allow_release)
+        super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode, control=control)
+
+    @property
+    def uses_gripper(self) -> bool:  # type: ignore[override]
+        """The gripper matters only if opening it drops the eraser (``allow_release``)."""
+        return self.allow_release
 
     # ------------------------------------------------------------------ scene
     def _scene_parts(self) -> dict[str, str]:
@@ -259,6 +297,7 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
         self._f_acc = 0.0
         self._force = 0.0
         self._max_force = 0.0
+        self._over_steps = 0
         self._had_contact = False
         self._low_steps = 0
         self._approach_best = 0.0
@@ -305,8 +344,10 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
     # ---------------------------------------------------------------- physics
     def _before_physics(self, action: np.ndarray) -> None:
         self._f_acc = 0.0
+        if not self.allow_release:  # the hand stays closed on the eraser
+            self.data.ctrl[self.controller.grip_act] = FINGER_TRAVEL
         # opening the gripper lets go of the eraser
-        if not self.controller.gripper_command_closed and self.data.eq_active[self._weld_id]:
+        elif not self.controller.gripper_command_closed and self.data.eq_active[self._weld_id]:
             self.data.eq_active[self._weld_id] = 0
 
     def _substep(self) -> None:
@@ -318,10 +359,13 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
         self._max_force = max(self._max_force, self._force)
         if not d.eq_active[self._weld_id] and self._grasp_ready():
             self.activate_weld(self._weld)
+        if self._force > F_MAX:  # pressing too hard: unsafe, and it smears instead of wiping
+            self._over_steps += 1
         if self._force >= F_MIN:
             self._had_contact = True
             self._low_steps = 0
-            self._clear_markers()
+            if self._force <= F_MAX:
+                self._clear_markers()
         else:
             self._low_steps += 1
 
@@ -405,7 +449,7 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
             self._approach_best = max(self._approach_best, approach)
         over = f > F_MAX
         lost = bool(self._had_contact and self._low_steps >= LOST_CONTACT_STEPS and rem.any())
-        success = frac >= SUCCESS_FRACTION and self._max_force <= F_MAX
+        success = frac >= SUCCESS_FRACTION
         progress = 0.1 * self._approach_best + 0.9 * frac
         flags = {
             "cleared_fraction": frac,
@@ -413,6 +457,7 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
             "max_force": float(self._max_force),
             "in_band": bool(F_MIN <= f <= F_MAX),
             "over_force": bool(over),
+            "over_force_steps": int(self._over_steps),
             "lost_contact": lost,
             "eraser_held": held,
             "marker_distance": dist,
