@@ -313,8 +313,9 @@ class FusedSAC(nn.Module):
         h = h.expand(n, *h.shape)  # the batch is shared by the members
         for step in self.plan:
             if step[0] == "linear":
-                w = state[step[1] + ".weight"].transpose(1, 2)
-                h = torch.baddbmm(state[step[1] + ".bias"].unsqueeze(1), h, w) if step[2] else torch.bmm(h, w)
+                h = torch.bmm(h, state[step[1] + ".weight"].transpose(1, 2))
+                if step[2]:  # a separate add fuses into the next kernel (baddbmm first copies the bias)
+                    h = h + state[step[1] + ".bias"].unsqueeze(1)
             elif step[0] == "layer_norm":
                 h = F.layer_norm(h, step[2], eps=step[3])
                 if step[4]:
