@@ -33,6 +33,21 @@ def test_routing_all_online_and_human_to_demo():
     assert (rb.online[:]["intervener"].squeeze(-1) == torch.tensor(tags)).all()
 
 
+def test_demo_only_keeps_human_steps_out_of_the_online_buffer():
+    rb = InterventionReplayBuffer(capacity=100, demo_only=(HUMAN,))
+    tags = [POLICY, HUMAN, HUMAN, 1, POLICY]
+    rb.extend(_batch(5, tags))
+    assert rb.online[:]["intervener"].squeeze(-1).tolist() == [POLICY, 1, POLICY]
+    assert rb.demo[:]["intervener"].squeeze(-1).tolist() == [HUMAN, HUMAN]
+    rb.extend(_batch(2, [HUMAN, HUMAN]))  # an all-human segment: nothing online
+    assert len(rb.online) == 3 and len(rb.demo) == 4
+
+
+def test_demo_only_must_be_routed_somewhere():
+    with pytest.raises(ValueError, match="stored nowhere"):
+        InterventionReplayBuffer(capacity=10, route_to_demo=(), demo_only=(HUMAN,))
+
+
 def test_agentic_routing_is_configurable():
     rb = InterventionReplayBuffer(capacity=100, route_to_demo=(1, HUMAN))
     rb.extend(_batch(4, [0, 1, 2, 0]))

@@ -42,9 +42,10 @@ def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, demos):
     full = HILTrainer(_cfg(total_steps=150, demo_path=demos), str(tmp_path / "full"))
     full_summary = full.train()
     part = HILTrainer(_cfg(total_steps=100, demo_path=demos), str(tmp_path / "part"))
-    part.train()  # "interrupted" after 100 steps (its checkpoint is the resume point)
+    part.train()  # "interrupted" after the episode crossing 100 steps (its checkpoint is the resume point)
     resumed = HILTrainer(_cfg(total_steps=150, demo_path=demos), str(tmp_path / "part"), resume=True)
-    assert resumed.env_steps == 100
+    assert resumed.env_steps == part.env_steps >= 100
+    assert resumed.env_steps < full.env_steps
     res_summary = resumed.train()
     a, b = _params(full), _params(resumed)
     assert a.keys() == b.keys()
@@ -227,3 +228,30 @@ def test_multi_worker_collection_acts_with_the_synced_actor(tmp_path):
 def test_num_workers_must_be_positive():
     with pytest.raises(ValueError, match="num_workers"):
         HILConfig(num_workers=0)
+
+
+def test_nstep_run_stores_nstep_demos_and_online_transitions(tmp_path, demos):
+    trainer = HILTrainer(_cfg(total_steps=60, checkpoint_every=0, demo_path=demos,
+                              sac=SACConfig(batch_size=16, n_step=3)), str(tmp_path / "run"))
+    trainer.train()
+    for rb in (trainer.buffer.demo, trainer.buffer.online):
+        steps = rb[:]["steps_to_next_obs"].reshape(-1)
+        assert steps.max() == 3 and steps.min() >= 1
+        # a 1- or 2-step row is the tail of an episode: it ends there
+        tail = steps < 3
+        assert rb[:]["next", "done"].reshape(-1)[tail].all()
+
+
+def test_human_steps_stay_out_of_the_online_buffer_when_asked(tmp_path):
+    trainer = HILTrainer(_cfg(total_steps=60, checkpoint_every=0, human_to_online=False), str(tmp_path / "run"))
+    trainer.train()
+    assert trainer.human_steps > 0
+    assert (trainer.buffer.online[:]["intervener"] != HUMAN).all()
+    assert len(trainer.buffer.demo) == trainer.human_steps
+    assert len(trainer.buffer.online) == trainer.env_steps - trainer.human_steps
+
+
+def test_target_entropy_follows_the_tasks_active_dims(tmp_path):
+    trainer = HILTrainer(_cfg(task="PickEggplant", total_steps=1), str(tmp_path / "run"))
+    assert trainer.active_action_dims == (0, 1, 2, 5, 6)
+    assert float(trainer.learner.target_entropy) == -2.5

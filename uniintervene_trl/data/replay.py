@@ -89,6 +89,9 @@ class InterventionReplayBuffer:
         scratch_dir: folder of the disk storage (``<scratch_dir>/demo``, ``/online``).
         route_to_demo: interveners whose transitions are also added to the demo buffer
             (HIL-SERL: human takeovers only).
+        demo_only: interveners (among ``route_to_demo``) whose transitions go to the demo
+            buffer only, not to the online buffer (default none: HIL-SERL adds takeovers to
+            both, so most of each batch is then operator data).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -115,6 +118,7 @@ class InterventionReplayBuffer:
         scratch_dir: str | None = None,
         route_to_demo: tuple[int, ...] = (HUMAN,),
         intervener_key: NestedKey = "intervener",
+        demo_only: tuple[int, ...] = (),
     ):
         if not 0.0 <= demo_fraction <= 1.0:
             raise ValueError(f"demo_fraction must be in [0, 1], got {demo_fraction}")
@@ -126,6 +130,10 @@ class InterventionReplayBuffer:
         self.scratch_dir = scratch_dir
         self.demo_fraction = float(demo_fraction)
         self.route_to_demo = tuple(route_to_demo)
+        self.demo_only = tuple(demo_only)
+        if not set(self.demo_only) <= set(self.route_to_demo):
+            raise ValueError(f"demo_only {self.demo_only} must be among route_to_demo {self.route_to_demo}: "
+                             "their transitions would be stored nowhere")
         self.intervener_key = intervener_key
         sub = (lambda name: os.path.join(scratch_dir, name)) if scratch_dir else (lambda name: None)
         self.demo = ReplayBuffer(storage=_storage(storage, capacity, sub("demo")))
@@ -148,7 +156,8 @@ class InterventionReplayBuffer:
             self.demo.extend(data)
 
     def extend(self, data: TensorDictBase) -> None:
-        """Add online transitions; those of ``route_to_demo`` interveners also go to the demo buffer."""
+        """Add online transitions; those of ``route_to_demo`` interveners also go to the demo buffer
+        (and only there for ``demo_only`` interveners)."""
         data = data.reshape(-1)
         if not data.numel():
             return
@@ -156,11 +165,17 @@ class InterventionReplayBuffer:
             raise KeyError(
                 f"online transitions need an {self.intervener_key!r} tag (see tag_transitions)"
             )
-        self.online.extend(data)
         tag = data.get(self.intervener_key).reshape(data.shape[0], -1)[:, 0]
         route = torch.zeros_like(tag, dtype=torch.bool)
         for who in self.route_to_demo:
             route |= tag == who
+        online = torch.ones_like(route)
+        for who in self.demo_only:
+            online &= tag != who
+        if online.all():
+            self.online.extend(data)
+        elif online.any():
+            self.online.extend(data[online])
         if route.any():
             self.demo.extend(data[route])
 

@@ -50,13 +50,14 @@ from tqdm.auto import tqdm
 
 from .._utils import atomic_dir
 from ..data.episodes import EpisodeLog, select_transition_keys
+from ..data.nstep import nstep_transitions
 from ..data.replay import AGENT, HUMAN, InterventionReplayBuffer, tag_transitions
 from ..envs import make_env
 from ..modules.sac import make_sac_modules, obs_keys_for
 from ..objectives.sac import SACConfig, SACLearner
 
 __all__ = ["HILConfig", "MethodSpec", "METHODS", "register_method", "HILTrainer", "evaluate_policy",
-           "CheckpointError", "load_actor"]
+           "CheckpointError", "load_actor", "active_action_dims"]
 
 logger = logging.getLogger(__name__)
 
@@ -101,6 +102,9 @@ class HILConfig:
         utd: learner steps per env step.
         buffer_capacity: capacity of each replay buffer.
         demo_fraction: share of each batch from the demo buffer (HIL-SERL 0.5).
+        human_to_online: human-takeover steps go to the online buffer as well as the demo
+            buffer (HIL-SERL, ``train_rlpd.py``); ``False``: the demo buffer only, so online
+            batches hold the policy's own steps.
         storage: ``"memory"`` or ``"disk"`` replay storage.
         demo_path: folder of demonstrations (``recipes/collect_demos.py``), or ``None``.
         eval_every: env steps between evaluations (0: only at the end).
@@ -132,6 +136,7 @@ class HILConfig:
     utd: float = 1.0
     buffer_capacity: int = 200_000
     demo_fraction: float = 0.5
+    human_to_online: bool = True
     storage: str = "memory"
     demo_path: str | None = None
     eval_every: int = 0
@@ -257,21 +262,24 @@ class HILTrainer:
         self.action_spec = probe.action_spec
         self.state_dim = probe.observation_spec["observation"].shape[-1]
         probe.close()
+        self.active_action_dims = active_action_dims(cfg.task, cfg.env_kwargs)
         self.actor, critic = make_sac_modules(self.action_spec, self.state_dim, cfg.obs_mode, hidden=cfg.hidden,
                                               image_size=cfg.image_size)
         pixel_keys = tuple(k for k in self.obs_keys if k.startswith("pixels"))
-        self.learner = SACLearner(self.actor, critic, cfg.sac, pixel_keys=pixel_keys)
+        self.learner = SACLearner(self.actor, critic, cfg.sac, pixel_keys=pixel_keys,
+                                  active_action_dim=len(self.active_action_dims))
         self.buffer = InterventionReplayBuffer(
             capacity=cfg.buffer_capacity, batch_size=cfg.sac.batch_size, demo_fraction=cfg.demo_fraction,
             storage=cfg.storage, scratch_dir=os.path.join(run_dir, "replay") if cfg.storage == "disk" else None,
             route_to_demo=self.method.route_to_demo,
+            demo_only=() if cfg.human_to_online else tuple(w for w in self.method.route_to_demo if w == HUMAN),
         )
         self.episode_log = EpisodeLog(run_dir, self.obs_keys)
         if state is not None:
             self._restore(state)
         else:
             if cfg.demo_path:
-                self.buffer.add_demos(load_demos(cfg.demo_path, self.obs_keys))
+                self.buffer.add_demos(self._nstep(load_demos(cfg.demo_path, self.obs_keys)))
             with open(os.path.join(run_dir, "config.json"), "w") as f:
                 json.dump(cfg.to_dict(), f, indent=2)
         self.logger = get_logger(cfg.logger, logger_name=run_dir, experiment_name="logs")
@@ -357,7 +365,7 @@ class HILTrainer:
         """Tag, store (buffers, episode log) and account one complete episode."""
         batch = tag_transitions(batch)
         episode = select_transition_keys(batch, self.obs_keys)
-        self.buffer.extend(episode)
+        self.buffer.extend(self._nstep(episode))
         n = episode.shape[0]
         who = episode["intervener"].reshape(-1)
         human, agent = int((who == HUMAN).sum()), int((who == AGENT).sum())
@@ -379,6 +387,18 @@ class HILTrainer:
             self.logger.log_metrics({f"train/{k}": v for k, v in row.items() if k != "episode"}, step=self.env_steps)
         self.episodes += 1
         return episode
+
+    def _nstep(self, transitions: TensorDictBase) -> TensorDictBase:
+        """``transitions`` (whole episodes in time order) as ``sac.n_step``-step transitions."""
+        n, gamma = self.config.sac.n_step, self.config.sac.gamma
+        if n == 1:
+            return transitions
+        done = transitions["next", "done"].reshape(-1)
+        ends = [*done.nonzero().reshape(-1).tolist()]
+        if not ends or ends[-1] != done.shape[0] - 1:
+            ends.append(done.shape[0] - 1)  # an unterminated tail is cut like an episode end
+        starts = [0, *(e + 1 for e in ends[:-1])]
+        return torch.cat([nstep_transitions(transitions[a:b + 1], n, gamma) for a, b in zip(starts, ends)])
 
     # ------------------------------------------------------------------ learning
     def learn(self, num_updates: int) -> dict[str, float]:
@@ -534,9 +554,22 @@ def load_actor(run_dir: str):
     spec, dim = probe.action_spec, probe.observation_spec["observation"].shape[-1]
     probe.close()
     actor, critic = make_sac_modules(spec, dim, cfg.obs_mode, hidden=cfg.hidden, image_size=cfg.image_size)
-    learner = SACLearner(actor, critic, cfg.sac)
+    learner = SACLearner(actor, critic, cfg.sac, active_action_dim=len(active_action_dims(cfg.task, cfg.env_kwargs)))
     learner.load_state_dict(state["learner"])
     return actor, cfg
+
+
+def active_action_dims(task: str, env_kwargs: dict | None = None) -> tuple[int, ...]:
+    """The action dimensions a task uses (its pose limits and gripper use, see
+    :attr:`ur7e_envs.base.UR7eTaskEnv.active_action_dims`); SAC's default target entropy is
+    ``-len(...) / 2``."""
+    import ur7e_envs
+
+    env = ur7e_envs.make(task, **(env_kwargs or {}))
+    try:
+        return tuple(getattr(env.unwrapped, "active_action_dims", range(env.action_space.shape[-1])))
+    finally:
+        env.close()
 
 
 def _py_state_from(s: str):
