@@ -315,3 +315,21 @@ def test_compiled_update_equals_eager_and_falls_back_when_compile_fails(caplog):
     assert "running eagerly" in caplog.text and not comp._compiled
     torch.manual_seed(2)
     assert eager.update(lambda n: batch) == mc
+
+
+def test_q_values_agree_between_implementations_and_with_the_critic_module():
+    cfg = dict(batch_size=16, **SACLOSS_SETTINGS)
+    t, *_ = _learner(0, impl="torchrl", **cfg)
+    t.update(lambda n: _batch(n, seed=1))
+    f, *_ = _learner(1, **cfg)
+    _restore(f, _save(t))
+    b = _batch(8, seed=2)
+    qt = t.q_values({"observation": b["observation"]}, b["action"])
+    qf = f.q_values({"observation": b["observation"]}, b["action"])
+    assert qt.shape == (2, 8)
+    _close(qf, qt, msg="q_values")
+    # member 0 is the critic module evaluated with the first member's parameters
+    net = t.loss.qvalue_network
+    with t.loss.qvalue_network_params[0].to_module(net):
+        q0 = net(b.select("observation", "action").clone())["state_action_value"].squeeze(-1)
+    _close(qt[0], q0.detach(), msg="member 0")

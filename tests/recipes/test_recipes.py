@@ -79,6 +79,10 @@ def test_demos_bc_hil_evaluate_table(workdir):
         "runs", "hil_serl", task, "seed_0")
     out = _run("evaluate.py", run, "--episodes", "2", cwd=workdir)
     assert json.loads(out.strip().splitlines()[-1])["episodes"] == 2
+    diag = json.loads(_run("diagnose_run.py", run, "--demos", "runs/demos", cwd=workdir).strip().splitlines()[-1])
+    assert 0.0 <= diag["ranking"] <= 1.0 and diag["task"] == task
+    assert 0.0 < diag["return_start"] <= 1.0  # the 3 demos succeed: gamma^(T-1)
+    assert len(diag["policy_expert_gap"]) == 7 and diag["batch_operator_share"] >= 0.25
     readme = os.path.join(workdir, "README.md")
     with open(readme, "w") as f:
         f.write("# r\n<!-- table1:begin -->\nOLD TEXT\n<!-- table1:end -->\nmid\n"

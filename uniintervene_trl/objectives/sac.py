@@ -267,6 +267,29 @@ class SACLearner(nn.Module):
             return {k.removeprefix("module."): v for k, v in src.flatten_keys().items()}
         return dict(self.fused.target_qvalue.named_buffers() if target else self.fused.qvalue.named_parameters())
 
+    @torch.no_grad()
+    def q_values(self, obs: dict[str, torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+        """Q-values ``[num_qvalue_nets, B]`` of every critic member for ``(obs, action)``.
+
+        Args:
+            obs: observation tensors by key (the critic's in_keys other than ``"action"``).
+            action: ``[B, action_dim]``.
+        """
+        dev = self.device
+        obs = {k: v.to(dev) for k, v in obs.items()}
+        action = action.to(dev)
+        if self.config.impl == "fused":
+            return self.fused.q(self.fused.critic_state(), obs, action)
+        from tensordict import TensorDict
+
+        td = TensorDict({**obs, "action": action}, batch_size=action.shape[:-1])
+        net, params = self.loss.qvalue_network, self.loss.qvalue_network_params
+        out = []
+        for i in range(self.config.num_qvalue_nets):
+            with params[i].to_module(net):
+                out.append(net(td.clone())["state_action_value"].squeeze(-1))
+        return torch.stack(out)
+
     # ------------------------------------------------------------------- batches
     def _augment(self, batch: TensorDictBase) -> TensorDictBase:
         if self.config.image_shift and self.pixel_keys:

@@ -57,7 +57,7 @@ from ..modules.sac import make_sac_modules, obs_keys_for
 from ..objectives.sac import SACConfig, SACLearner
 
 __all__ = ["HILConfig", "MethodSpec", "METHODS", "register_method", "HILTrainer", "evaluate_policy",
-           "CheckpointError", "load_actor", "active_action_dims"]
+           "CheckpointError", "load_actor", "load_learner", "active_action_dims"]
 
 logger = logging.getLogger(__name__)
 
@@ -537,6 +537,16 @@ def load_actor(run_dir: str):
     Raises:
         CheckpointError: missing, incomplete or corrupt checkpoint (files are left as they are).
     """
+    learner, cfg = load_learner(run_dir)
+    return learner.actor, cfg
+
+
+def load_learner(run_dir: str) -> tuple[SACLearner, HILConfig]:
+    """The SAC learner (actor, critics, temperature) of a run's latest checkpoint, read-only.
+
+    Raises:
+        CheckpointError: missing, incomplete or corrupt checkpoint (files are left as they are).
+    """
     cfg_path = os.path.join(run_dir, "config.json")
     if not os.path.isfile(cfg_path):
         raise CheckpointError(f"{run_dir!r} is not a run folder (no config.json)")
@@ -554,9 +564,10 @@ def load_actor(run_dir: str):
     spec, dim = probe.action_spec, probe.observation_spec["observation"].shape[-1]
     probe.close()
     actor, critic = make_sac_modules(spec, dim, cfg.obs_mode, hidden=cfg.hidden, image_size=cfg.image_size)
-    learner = SACLearner(actor, critic, cfg.sac, active_action_dim=len(active_action_dims(cfg.task, cfg.env_kwargs)))
+    sac = SACConfig(**{**asdict(cfg.sac), "compile": False})  # inference only: no compile
+    learner = SACLearner(actor, critic, sac, active_action_dim=len(active_action_dims(cfg.task, cfg.env_kwargs)))
     learner.load_state_dict(state["learner"])
-    return actor, cfg
+    return learner, cfg
 
 
 def active_action_dims(task: str, env_kwargs: dict | None = None) -> tuple[int, ...]:
