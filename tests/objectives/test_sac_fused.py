@@ -333,3 +333,24 @@ def test_q_values_agree_between_implementations_and_with_the_critic_module():
     with t.loss.qvalue_network_params[0].to_module(net):
         q0 = net(b.select("observation", "action").clone())["state_action_value"].squeeze(-1)
     _close(qt[0], q0.detach(), msg="member 0")
+
+
+def test_fixed_observation_scaling_runs_in_the_batched_critic():
+    scaling = (torch.tensor([0.5, -1.0, 0.0, 2.0]), torch.tensor([2.0, 0.5, 1.0, 4.0]))
+    torch.manual_seed(0)
+    actor, critic = make_sac_modules(SPEC, 4, hidden=(32, 32), obs_scaling=scaling)
+    f = SACLearner(actor, critic, SACConfig(batch_size=16, compile=False))
+    assert f.fused.plan is not None  # batched matmuls, not vmap
+    f.update(lambda n: _batch(n, seed=1))
+    b = _batch(8, seed=2)
+    q = f.q_values({"observation": b["observation"]}, b["action"])
+    state = f.fused.critic_state()
+    for i in range(2):  # each member is the critic module with its own parameters, on scaled inputs
+        member = {k: v[i] for k, v in state.items()}
+        ref = functional_call(critic.module, member, (b["observation"], b["action"])).squeeze(-1)
+        _close(q[i], ref.detach(), msg=f"member {i}")
+    scaled = (b["observation"] - scaling[0]) / scaling[1]
+    member0 = {k: v[0] for k, v in state.items() if not k.startswith("encoder.")}
+    plain = functional_call(critic.module.head, {k.removeprefix("head."): v for k, v in member0.items()},
+                            (torch.cat([scaled, b["action"]], -1),)).squeeze(-1)
+    _close(q[0], plain.detach(), msg="(x - loc) / scale")

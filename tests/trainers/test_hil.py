@@ -10,6 +10,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 
 from uniintervene_trl.data import HUMAN, collect_demos, load_episodes, tag_transitions  # noqa: E402
@@ -255,3 +256,22 @@ def test_target_entropy_follows_the_tasks_active_dims(tmp_path):
     trainer = HILTrainer(_cfg(task="PickEggplant", total_steps=1), str(tmp_path / "run"))
     assert trainer.active_action_dims == (0, 1, 2, 5, 6)
     assert float(trainer.learner.target_entropy) == -2.5
+
+
+def test_fixed_observation_scaling_from_demos_is_saved_with_the_actor(tmp_path, demos):
+    run = str(tmp_path / "run")
+    trainer = HILTrainer(_cfg(total_steps=40, demo_path=demos, obs_scaling="demos"), run)
+    obs = trainer.buffer.demo[:]["observation"]
+    enc = trainer.actor.module[0].module.encoder
+    torch.testing.assert_close(enc.loc, obs.mean(0))
+    torch.testing.assert_close(enc.scale, obs.std(0).clamp_min(0.05))
+    trainer.train()
+    actor, _ = load_actor(run)
+    x = TensorDict({"observation": obs[:5]}, [5])
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        torch.testing.assert_close(actor(x.clone())["action"], trainer.actor(x.clone())["action"])
+    resumed = HILTrainer(_cfg(total_steps=80, demo_path=demos, obs_scaling="demos"), run, resume=True)
+    torch.testing.assert_close(resumed.actor.module[0].module.encoder.loc, enc.loc)
+    with pytest.raises(ValueError, match="needs demo_path"):
+        HILConfig(obs_scaling="demos")

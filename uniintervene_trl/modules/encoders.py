@@ -41,19 +41,39 @@ def mlp(in_features: int, hidden: Sequence[int], out_features: int | None, *, la
 
 class FlatEncoder(nn.Module):
     """Passes a state vector through unchanged (HIL-SERL's state-based SAC: heads read the
-    state directly).
+    state directly), optionally with a fixed affine scaling ``(x - loc) / scale``.
+
+    Args:
+        in_features: state dimension.
+        loc: fixed per-dimension offset (``None``: no scaling). Kept as a buffer (saved with
+            the network, never trained).
+        scale: fixed per-dimension scale (positive), with ``loc``.
 
     Examples:
         >>> FlatEncoder(20)(torch.zeros(5, 20)).shape
         torch.Size([5, 20])
+        >>> FlatEncoder(2, loc=torch.tensor([1.0, 0.0]), scale=torch.tensor([2.0, 0.5]))(torch.ones(1, 2))
+        tensor([[0., 2.]])
     """
 
-    def __init__(self, in_features: int):
+    def __init__(self, in_features: int, loc: torch.Tensor | None = None, scale: torch.Tensor | None = None):
         super().__init__()
         self.out_features = in_features
+        if (loc is None) != (scale is None):
+            raise ValueError("FlatEncoder: give both loc and scale, or neither")
+        if loc is not None:
+            loc, scale = torch.as_tensor(loc, dtype=torch.float32), torch.as_tensor(scale, dtype=torch.float32)
+            if loc.shape != (in_features,) or scale.shape != (in_features,):
+                raise ValueError(f"FlatEncoder: loc and scale must have shape ({in_features},), "
+                                 f"got {tuple(loc.shape)} and {tuple(scale.shape)}")
+            if not (scale > 0).all():
+                raise ValueError("FlatEncoder: scale must be positive")
+            self.register_buffer("loc", loc.clone())
+            self.register_buffer("scale", scale.clone())
+        self.scaled = loc is not None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x
+        return (x - self.loc) / self.scale if self.scaled else x
 
 
 class MLPEncoder(nn.Module):

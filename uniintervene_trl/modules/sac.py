@@ -39,11 +39,14 @@ def obs_keys_for(obs_mode: str) -> list[str]:
     raise ValueError(f"unknown obs_mode {obs_mode!r}")
 
 
-def make_encoder(obs_mode: str, state_dim: int, image_size: int = 128) -> nn.Module:
+def make_encoder(obs_mode: str, state_dim: int, image_size: int = 128,
+                 obs_scaling: tuple[torch.Tensor, torch.Tensor] | None = None) -> nn.Module:
     """The default encoder of an obs mode: the state vector as is (the heads are the MLPs),
-    or one small CNN per camera + a proprio MLP."""
+    optionally with a fixed ``(loc, scale)`` scaling, or one small CNN per camera + a proprio MLP."""
     if obs_mode == "state":
-        return FlatEncoder(state_dim)
+        return FlatEncoder(state_dim, *(obs_scaling or (None, None)))
+    if obs_scaling is not None:
+        raise ValueError(f"fixed observation scaling is only implemented for obs_mode='state', got {obs_mode!r}")
     return PixelStateEncoder(2, state_dim, image_size=image_size)
 
 
@@ -80,6 +83,7 @@ def make_sac_modules(
     *,
     hidden: Sequence[int] = (256, 256),
     image_size: int = 128,
+    obs_scaling: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[ProbabilisticActor, ValueOperator]:
     """Build the SAC actor and (single) critic for a UR7e env.
 
@@ -89,6 +93,8 @@ def make_sac_modules(
         obs_mode: the env's observation mode (selects keys and encoder).
         hidden: hidden widths of the actor and critic heads.
         image_size: camera resolution (pixel modes).
+        obs_scaling: fixed ``(loc, scale)`` of the state, applied as ``(x - loc) / scale`` in
+            front of both heads (state mode; ``None``: raw observations, HIL-SERL's choice).
 
     Examples:
         >>> from torchrl.data import Bounded
@@ -101,7 +107,7 @@ def make_sac_modules(
     """
     keys = obs_keys_for(obs_mode)
     action_dim = action_spec.shape[-1]
-    actor_net = ActorNet(make_encoder(obs_mode, state_dim, image_size), action_dim, hidden)
+    actor_net = ActorNet(make_encoder(obs_mode, state_dim, image_size, obs_scaling), action_dim, hidden)
     actor = ProbabilisticActor(
         TensorDictModule(actor_net, in_keys=keys, out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
@@ -111,6 +117,6 @@ def make_sac_modules(
         default_interaction_type=ExplorationType.RANDOM,
         return_log_prob=False,
     )
-    critic_net = CriticNet(make_encoder(obs_mode, state_dim, image_size), action_dim, hidden)
+    critic_net = CriticNet(make_encoder(obs_mode, state_dim, image_size, obs_scaling), action_dim, hidden)
     critic = ValueOperator(critic_net, in_keys=[*keys, "action"])
     return actor, critic

@@ -138,7 +138,7 @@ def stacked_critic_state(critic_net: nn.Module, n: int) -> tuple[dict[str, torch
 def mlp_plan(critic_net: nn.Module) -> list[tuple] | None:
     """How to run a critic as explicitly batched ops, or ``None`` (then it is vmapped).
 
-    Supported: a :class:`~uniintervene_trl.modules.CriticNet` whose encoder has no state
+    Supported: a :class:`~uniintervene_trl.modules.CriticNet` whose encoder has no parameters
     (e.g. :class:`~uniintervene_trl.modules.encoders.FlatEncoder`) and whose head is a
     ``Sequential`` of ``Linear``, ``LayerNorm`` (over the last dimension) and stateless
     activations. On CPU that batched form is ~1.3x faster than ``vmap`` eagerly and ~3x once
@@ -154,8 +154,8 @@ def mlp_plan(critic_net: nn.Module) -> list[tuple] | None:
 
     if not isinstance(critic_net, CriticNet) or not isinstance(critic_net.head, nn.Sequential):
         return None
-    if any(True for _ in critic_net.encoder.parameters()) or any(True for _ in critic_net.encoder.buffers()):
-        return None
+    if any(True for _ in critic_net.encoder.parameters()):
+        return None  # (an encoder's buffers, e.g. FlatEncoder's fixed scaling, are constants of every member)
     plan: list[tuple] = []
     for i, m in enumerate(critic_net.head):
         name = f"head.{i}"
@@ -308,7 +308,11 @@ class FusedSAC(nn.Module):
 
     def _q_batched(self, state: dict[str, torch.Tensor], inputs: list[torch.Tensor]) -> torch.Tensor:
         *obs, action = inputs
-        h = torch.cat([self.critic_net.encoder(*obs), action], -1) if obs else action
+        if obs:  # the encoder has no parameters; its buffers (fixed scaling) are the same in every member
+            enc = {k.removeprefix("encoder."): v[0] for k, v in state.items() if k.startswith("encoder.")}
+            h = torch.cat([functional_call(self.critic_net.encoder, enc, tuple(obs)), action], -1)
+        else:
+            h = action
         n = next(iter(state.values())).shape[0]
         h = h.expand(n, *h.shape)  # the batch is shared by the members
         for step in self.plan:

@@ -38,7 +38,7 @@ import os
 import random
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -102,6 +102,11 @@ class HILConfig:
         utd: learner steps per env step.
         buffer_capacity: capacity of each replay buffer.
         demo_fraction: share of each batch from the demo buffer (HIL-SERL 0.5).
+        obs_scaling: ``"none"`` (raw observations, HIL-SERL) or ``"demos"``: a fixed
+            ``(x - mean) / max(std, obs_scale_floor)`` of the demo states in front of the actor
+            and critic heads (state mode; saved with the networks).
+        obs_scale_floor: the smallest scale of ``obs_scaling="demos"`` (dims constant in the
+            demos would otherwise blow up).
         human_to_online: human-takeover steps go to the online buffer as well as the demo
             buffer (HIL-SERL, ``train_rlpd.py``); ``False``: the demo buffer only, so online
             batches hold the policy's own steps.
@@ -137,6 +142,8 @@ class HILConfig:
     buffer_capacity: int = 200_000
     demo_fraction: float = 0.5
     human_to_online: bool = True
+    obs_scaling: Literal["none", "demos"] = "none"
+    obs_scale_floor: float = 0.05
     storage: str = "memory"
     demo_path: str | None = None
     eval_every: int = 0
@@ -157,6 +164,12 @@ class HILConfig:
     def __post_init__(self):
         if self.num_workers < 1:
             raise ValueError(f"HILConfig.num_workers must be >= 1, got {self.num_workers}")
+        if self.obs_scaling not in ("none", "demos"):
+            raise ValueError(f"HILConfig.obs_scaling must be 'none' or 'demos', got {self.obs_scaling!r}")
+        if self.obs_scaling == "demos" and not self.demo_path:
+            raise ValueError("HILConfig.obs_scaling='demos' needs demo_path")
+        if self.obs_scale_floor <= 0:
+            raise ValueError(f"HILConfig.obs_scale_floor must be > 0, got {self.obs_scale_floor}")
         if self.worker_frames < 1:
             raise ValueError(f"HILConfig.worker_frames must be >= 1, got {self.worker_frames}")
 
@@ -263,8 +276,16 @@ class HILTrainer:
         self.state_dim = probe.observation_spec["observation"].shape[-1]
         probe.close()
         self.active_action_dims = active_action_dims(cfg.task, cfg.env_kwargs)
+        demos = load_demos(cfg.demo_path, self.obs_keys) if cfg.demo_path and state is None else None
+        if cfg.obs_scaling == "none":
+            scaling = None
+        elif demos is not None:
+            obs = demos["observation"].float()
+            scaling = (obs.mean(0), obs.std(0).clamp_min(cfg.obs_scale_floor))
+        else:  # resumed: the checkpoint holds the values
+            scaling = (torch.zeros(self.state_dim), torch.ones(self.state_dim))
         self.actor, critic = make_sac_modules(self.action_spec, self.state_dim, cfg.obs_mode, hidden=cfg.hidden,
-                                              image_size=cfg.image_size)
+                                              image_size=cfg.image_size, obs_scaling=scaling)
         pixel_keys = tuple(k for k in self.obs_keys if k.startswith("pixels"))
         self.learner = SACLearner(self.actor, critic, cfg.sac, pixel_keys=pixel_keys,
                                   active_action_dim=len(self.active_action_dims))
@@ -278,8 +299,8 @@ class HILTrainer:
         if state is not None:
             self._restore(state)
         else:
-            if cfg.demo_path:
-                self.buffer.add_demos(self._nstep(load_demos(cfg.demo_path, self.obs_keys)))
+            if demos is not None:
+                self.buffer.add_demos(self._nstep(demos))
             with open(os.path.join(run_dir, "config.json"), "w") as f:
                 json.dump(cfg.to_dict(), f, indent=2)
         self.logger = get_logger(cfg.logger, logger_name=run_dir, experiment_name="logs")
@@ -563,7 +584,9 @@ def load_learner(run_dir: str) -> tuple[SACLearner, HILConfig]:
     probe = make_env(cfg.task, cfg.obs_mode, image_size=cfg.image_size)
     spec, dim = probe.action_spec, probe.observation_spec["observation"].shape[-1]
     probe.close()
-    actor, critic = make_sac_modules(spec, dim, cfg.obs_mode, hidden=cfg.hidden, image_size=cfg.image_size)
+    scaling = (torch.zeros(dim), torch.ones(dim)) if cfg.obs_scaling != "none" else None  # values: the checkpoint's
+    actor, critic = make_sac_modules(spec, dim, cfg.obs_mode, hidden=cfg.hidden, image_size=cfg.image_size,
+                                     obs_scaling=scaling)
     sac = SACConfig(**{**asdict(cfg.sac), "compile": False})  # inference only: no compile
     learner = SACLearner(actor, critic, sac, active_action_dim=len(active_action_dims(cfg.task, cfg.env_kwargs)))
     learner.load_state_dict(state["learner"])
