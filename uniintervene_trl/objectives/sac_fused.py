@@ -85,7 +85,7 @@ def actor_parts(actor: nn.Module) -> tuple[nn.Module, list, torch.Tensor | None,
     ``net(*obs)`` returns ``(loc, scale)``; ``low``/``high`` are ``None`` for ``[-1, 1]``.
 
     Raises:
-        NotImplementedError: the actor is not ``TensorDictModule(net) -> TanhNormal`` with
+        TypeError: the actor is not ``TensorDictModule(net) -> TanhNormal`` with
             ``tanh_loc=False`` (use ``impl="torchrl"`` for other actors).
 
     Examples:
@@ -98,16 +98,16 @@ def actor_parts(actor: nn.Module) -> tuple[nn.Module, list, torch.Tensor | None,
     """
     seq = list(getattr(actor, "module", []))
     if len(seq) != 2 or not isinstance(seq[0], TensorDictModule):
-        raise NotImplementedError("the fused SAC needs a ProbabilisticActor(TensorDictModule(net), ...); "
+        raise TypeError("the fused SAC needs a ProbabilisticActor(TensorDictModule(net), ...); "
                                   "use SACConfig(impl='torchrl') for other actors")
     body, prob = seq
     if getattr(prob, "distribution_class", None) is not TanhNormal:
-        raise NotImplementedError(f"the fused SAC needs a TanhNormal actor, got {prob.distribution_class}")
+        raise TypeError(f"the fused SAC needs a TanhNormal actor, got {prob.distribution_class}")
     kwargs = dict(getattr(prob, "distribution_kwargs", {}) or {})
     if kwargs.get("tanh_loc", False) or kwargs.get("event_dims", 1) != 1:
-        raise NotImplementedError("the fused SAC supports TanhNormal(tanh_loc=False, event_dims=1) only")
+        raise TypeError("the fused SAC supports TanhNormal(tanh_loc=False, event_dims=1) only")
     if list(body.out_keys) != list(prob.in_keys):
-        raise NotImplementedError(f"actor net outputs {body.out_keys} but the distribution reads {prob.in_keys}")
+        raise TypeError(f"actor net outputs {body.out_keys} but the distribution reads {prob.in_keys}")
     low, high = kwargs.get("low", -1.0), kwargs.get("high", 1.0)
     low, high = torch.as_tensor(low, dtype=torch.float32), torch.as_tensor(high, dtype=torch.float32)
     if bool((low == -1).all()) and bool((high == 1).all()):
