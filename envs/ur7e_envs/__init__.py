@@ -7,14 +7,17 @@ Importing the package registers ``ur7e_envs/<Task>-v0`` for the five tasks::
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(env.unwrapped.expert_action())
 
-See :mod:`ur7e_envs.operator` for the simulated human operator wrapper.
+See :mod:`ur7e_envs.operator` for the simulated human operator wrapper and
+:mod:`ur7e_envs.snapshot` for saving / restoring an env's state (``env.unwrapped.get_state()``).
 """
 
 from __future__ import annotations
 
 import gymnasium as gym
 
-__all__ = ["TASKS", "TASK_CLASSES", "EXTRA_TASKS", "env_id", "make"]
+from . import snapshot
+
+__all__ = ["TASKS", "TASK_CLASSES", "EXTRA_TASKS", "env_id", "make", "snapshot"]
 
 #: task name -> (entry point, horizon in 10 Hz steps)
 TASK_CLASSES: dict[str, tuple[str, int]] = {

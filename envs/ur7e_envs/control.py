@@ -224,6 +224,30 @@ class CartesianController:
         self.data.ctrl[self.grip_act] = FINGER_TRAVEL if gripper > 0 else 0.0
         self.set_anchor(self.tcp_pos, self.tcp_mat)
 
+    def get_state(self) -> dict[str, np.ndarray]:
+        """The controller's own state (copies): the pose-limit anchor.
+
+        Everything else that decides its future lives in the MuJoCo data and is part of the
+        physics state: the target pose is the mocap body (``mocap_pos`` / ``mocap_quat``), the
+        held gripper command is the gripper actuator's ``ctrl``, and the TCP velocity is read
+        from the simulation (no filter, no previous values).
+
+        Examples:
+            >>> import mujoco
+            >>> from ur7e_envs.robot import build_model_xml
+            >>> m = mujoco.MjModel.from_xml_string(build_model_xml()); d = mujoco.MjData(m)
+            >>> c = CartesianController(m, d, ControlConfig())
+            >>> c.set_anchor([0.5, 0.0, 0.2], np.eye(3)); s = c.get_state()
+            >>> c.set_anchor([0.0, 0.0, 0.0], np.eye(3)); c.set_state(s)
+            >>> c.anchor_pos.tolist()
+            [0.5, 0.0, 0.2]
+        """
+        return {"anchor_pos": self.anchor_pos.copy(), "anchor_mat": self.anchor_mat.copy()}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore a :meth:`get_state` result (copied, so the state can be restored again)."""
+        self.set_anchor(state["anchor_pos"], state["anchor_mat"])
+
     def set_anchor(self, pos: np.ndarray, mat: np.ndarray) -> None:
         """Set the pose the anchor box and rotation limits are measured from (reset sets the TCP pose)."""
         self.anchor_pos = np.array(pos, dtype=np.float64).reshape(3)

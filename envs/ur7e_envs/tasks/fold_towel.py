@@ -129,6 +129,9 @@ class FoldTowelEnv(UR7eTaskEnv):
         substeps=25,
     )
     task_feature_dim: ClassVar[int] = 15
+    #: snapshot: the static half's reset positions (drag measure), the tool yaw and the gripper
+    #: width at the step start (grasp detection); model: the corner anchors (``eq_data``)
+    _snapshot_attrs: ClassVar[tuple[str, ...]] = ("_static_ref", "_tool_yaw", "_w_before")
 
     # ------------------------------------------------------------------ scene
     def _scene_parts(self) -> dict[str, str]:

@@ -196,6 +196,12 @@ class PickEggplantEnv(UR7eTaskEnv):
         gains=ImpedanceGains(stiffness=1500.0, damping=100.0, force_cap=40.0),
     )
     task_feature_dim = 3 + 2 + 4 * MAX_DISTRACTORS + 3
+    #: snapshot: the episode's distractors and their reset positions, the rest height, the
+    #: lifted-then-lost (drop) latch and the expert's re-open flag; the model arrays the reset
+    #: rewrites to park / show the distractors
+    _snapshot_attrs = ("_active", "_dis_p0", "_egg_rest_z", "_was_lifted", "_reopen")
+    _snapshot_model_fields = (*UR7eTaskEnv._snapshot_model_fields, "geom_contype", "geom_conaffinity",
+                              "geom_rgba", "body_gravcomp")
 
     # ------------------------------------------------------------ scene
     def _scene_parts(self) -> dict[str, str]:

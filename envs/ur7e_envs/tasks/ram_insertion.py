@@ -167,6 +167,12 @@ class RAMInsertionEnv(UR7eTaskEnv):
     #: module yaw relative to the slot wrapped to [-pi/2, pi/2) (1), module up-axis tilt in
     #: the slot frame (2)
     task_feature_dim = 11
+    #: snapshot: slot yaw, the latch and the last contact forces; model: slot placement, the
+    #: pressing z force cap, latch visuals, the held module's gravity compensation, the welds
+    _snapshot_attrs = ("_slot_yaw", "latched", "_contact_force", "_housing_force")
+    _snapshot_model_fields = (*UR7eTaskEnv._snapshot_model_fields, "body_pos", "body_quat",
+                              "actuator_forcerange", "geom_pos", "geom_quat", "body_gravcomp")
+    _snapshot_config_attrs = ("allow_release",)
 
     def __init__(
         self,

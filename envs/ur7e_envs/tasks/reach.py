@@ -35,6 +35,8 @@ class ReachEnv(UR7eTaskEnv):
     horizon: ClassVar[int] = 50
     default_control: ClassVar[ControlConfig] = ControlConfig()
     task_feature_dim: ClassVar[int] = 6
+    #: snapshot: the goal and the initial distance (progress)
+    _snapshot_attrs: ClassVar[tuple[str, ...]] = ("_goal", "_d0")
 
     def _scene_parts(self) -> dict[str, str]:
         return {

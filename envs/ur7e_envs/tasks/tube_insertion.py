@@ -350,6 +350,17 @@ class TubeInsertionEnv(UR7eTaskEnv):
     #: port frame (3, z = height above the port top, the depth proxy), plug axis in the
     #: port frame (3), plug block centre relative to the TCP in the world frame (3)
     task_feature_dim: ClassVar[int] = 14
+    #: snapshot: port pose, tube sag, level tool rotation (pose anchor), last contact forces and
+    #: the expert's spiral search state; model: port / clamp placement, the plug block's
+    #: contact bits (off while held) and the grasp weld
+    _snapshot_attrs: ClassVar[tuple[str, ...]] = (
+        "_port_pos", "_port_yaw", "_tube_sag", "_level_mat", "_force", "_spiral_theta", "_stall_steps",
+        "_last_expert_step", "_new_step",
+    )
+    _snapshot_model_fields: ClassVar[tuple[str, ...]] = (
+        *UR7eTaskEnv._snapshot_model_fields, "body_pos", "body_quat", "geom_contype", "geom_conaffinity",
+    )
+    _snapshot_config_attrs: ClassVar[tuple[str, ...]] = ("allow_release",)
 
     # ------------------------------------------------------------------ scene
     def __init__(self, obs_mode: str = "state", image_size: int = 128, render_mode: str | None = None,

@@ -198,6 +198,17 @@ class WipeWhiteboardEnv(UR7eTaskEnv):
         gains=ImpedanceGains(stiffness=800.0, damping=70.0, force_cap=30.0),
     )
     task_feature_dim: ClassVar[int] = 16
+    #: snapshot: the marked region, the wiped markers, the start pose and the force / contact /
+    #: sweep bookkeeping; model: the region's placement, the markers' colours (wiped ones are
+    #: transparent) and the eraser weld
+    _snapshot_attrs: ClassVar[tuple[str, ...]] = (
+        "_region_c", "_cleared", "_start_pose", "_f_acc", "_force", "_max_force", "_over_steps",
+        "_had_contact", "_low_steps", "_approach_best", "_sweep_dir",
+    )
+    _snapshot_model_fields: ClassVar[tuple[str, ...]] = (
+        *UR7eTaskEnv._snapshot_model_fields, "body_pos", "geom_rgba",
+    )
+    _snapshot_config_attrs: ClassVar[tuple[str, ...]] = ("allow_release",)
     needs_substep_hook: ClassVar[bool] = True
 
     def __init__(
