@@ -51,6 +51,10 @@ __all__ = [
     "latest_runs",
     "atomic_write_text",
     "replace_marked_section",
+    "RECOVERY_FIELDS",
+    "DEFAULT_RECOVERY_RESULTS",
+    "upsert_recovery_result",
+    "load_recovery_results",
 ]
 
 #: the fields every record must have
@@ -59,6 +63,13 @@ RUN_FIELDS = ("method", "task", "seed", "steps", "sr", "ir", "ir_thirds", "train
 
 #: where the recipes append their records (relative to the working directory)
 DEFAULT_RESULTS = os.path.join("docs", "results", "runs.json")
+
+#: the fields every per-task record of ``docs/results/recovery.json`` must have (issue 12)
+RECOVERY_FIELDS = ("task", "candidates", "items", "top1", "lift", "tokenizer_rmse", "tokens_per_chunk",
+                   "recovery_rate", "baselines")
+
+#: where ``recipes/build_memory.py`` / ``recipes/train_recovery.py`` write their per-task records
+DEFAULT_RECOVERY_RESULTS = os.path.join("docs", "results", "recovery.json")
 
 #: config keys that are record fields of their own (not repeated in ``config``)
 IDENTITY_KEYS = ("task", "method", "seed")
@@ -545,3 +556,42 @@ def replace_marked_section(text: str, name: str, content: str) -> str:
     if j < i:
         raise ResultsError(f"{end} comes before {begin}")
     return text[:i + len(begin)] + "\n" + content.strip("\n") + "\n" + text[j:]
+
+
+def upsert_recovery_result(path: str, task: str, fields: Mapping[str, Any]) -> dict:
+    """Merge ``fields`` into the record of ``task`` in the recovery results list (atomic, locked).
+
+    ``docs/results/recovery.json`` holds one object per task (:data:`RECOVERY_FIELDS` once
+    complete); the memory recipe writes the memory and audit fields, the recovery recipe the
+    tokenizer, policy and recovery-rate fields. Nested dicts are merged one level deep. A file
+    that is not a JSON list raises :class:`ResultsError` and is left as it is.
+
+    Returns:
+        the task's record after the merge.
+
+    Examples:
+        >>> path = os.path.join(tempfile.mkdtemp(), "recovery.json")
+        >>> _ = upsert_recovery_result(path, "Reach", {"candidates": 10, "baselines": {"zero": 0.1}})
+        >>> r = upsert_recovery_result(path, "Reach", {"items": 5, "baselines": {"logged": 0.2}})
+        >>> r["candidates"], r["items"], r["baselines"]
+        (10, 5, {'zero': 0.1, 'logged': 0.2})
+    """
+    with _locked(path):
+        records = _read_list(path)
+        rec = next((r for r in records if isinstance(r, dict) and r.get("task") == task), None)
+        if rec is None:
+            rec = {"task": task}
+            records.append(rec)
+        for k, v in _jsonable(dict(fields)).items():
+            if isinstance(v, dict) and isinstance(rec.get(k), dict):
+                rec[k] = {**rec[k], **v}
+            else:
+                rec[k] = v
+        records.sort(key=lambda r: str(r.get("task", "")))
+        atomic_write_text(path, json.dumps(records, indent=1) + "\n")
+    return rec
+
+
+def load_recovery_results(path: str = DEFAULT_RECOVERY_RESULTS) -> list[dict]:
+    """The per-task recovery records (``[]`` if the file does not exist yet)."""
+    return _read_list(path)

@@ -446,6 +446,20 @@ class UR7eTaskEnv(gym.Env, abc.ABC):
         success = bool(self._status.success)
         return obs, float(success), success, False, self._info()
 
+    def last_observation(self) -> dict[str, np.ndarray]:
+        """A copy of the current observation (after ``reset``, ``step`` or :meth:`set_state`).
+
+        Examples:
+            >>> import ur7e_envs
+            >>> env = ur7e_envs.make("Reach").unwrapped
+            >>> obs, _ = env.reset(seed=0)
+            >>> bool((env.last_observation()["state"] == obs["state"]).all())
+            True
+        """
+        if self._last_obs is None:
+            raise RuntimeError("call reset() or set_state() before last_observation()")
+        return self._last_obs_copy()
+
     def _last_obs_copy(self) -> dict[str, np.ndarray]:
         return {k: v.copy() for k, v in self._last_obs.items()}
 

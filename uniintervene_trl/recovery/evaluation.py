@@ -151,7 +151,8 @@ def run_recovery_trials(env, states: Sequence[FailureState], source: ChunkSource
     Args:
         env: the task env (its ``unwrapped`` is restored and stepped).
         states: from :func:`failure_states`.
-        source: a :data:`ChunkSource`, or ``"zero"`` / ``"logged"``.
+        source: a :data:`ChunkSource`, or ``"zero"`` / ``"logged"``, or ``"expert"`` (the task's
+            scripted expert, closed-loop: a privileged reference, not a baseline).
         chunks: chunks per trial (each ``horizon`` open-loop steps; a new chunk is requested
             from the state the previous one ended in).
         horizon: ``H``.
@@ -162,12 +163,14 @@ def run_recovery_trials(env, states: Sequence[FailureState], source: ChunkSource
     trials = []
     for st in states:
         base.set_state(st.snapshot)
-        obs = base._last_obs_copy() if hasattr(base, "_last_obs_copy") else None
+        obs = base.last_observation()
         p0, best, unsafe, steps, invalid = st.progress, st.progress, False, 0, 0
         success = False
         done_chunks = 0
         for c in range(chunks):
-            if source == "zero":
+            if source == "expert":
+                chunk = None
+            elif source == "zero":
                 chunk = np.zeros((horizon, 7))
             elif source == "logged":
                 chunk = st.logged_actions[c * horizon:(c + 1) * horizon]
@@ -179,7 +182,8 @@ def run_recovery_trials(env, states: Sequence[FailureState], source: ChunkSource
                     invalid += 1
                     chunk = np.zeros((horizon, 7))
             done_chunks += 1
-            for a in chunk:
+            for k in range(horizon):
+                a = base.expert_action() if chunk is None else chunk[k]
                 obs, _, terminated, truncated, info = base.step(np.clip(a, -1.0, 1.0))
                 steps += 1
                 unsafe |= bool(info.get("unsafe", False))
