@@ -80,7 +80,8 @@ def _first_of_runs(steps: np.ndarray) -> np.ndarray:
 
 def failure_states(env, dataset: RolloutDataset, episodes: Sequence[ScoredEpisode], *, max_states: int = 60,
                    horizon: int = 16, mining: MiningConfig | None = None, seed: int = 0,
-                   replay_atol: float = 1e-4) -> list[FailureState]:
+                   replay_atol: float = 1e-4, steps: Mapping[int, Sequence[int]] | None = None
+                   ) -> list[FailureState]:
     """Snapshots of the steps where the mined trigger labels fire on held-out rollouts.
 
     One state per trigger event (the first step of each run of consecutive labels), sampled
@@ -97,9 +98,14 @@ def failure_states(env, dataset: RolloutDataset, episodes: Sequence[ScoredEpisod
         mining: the trigger-label rules.
         seed: sampling seed.
         replay_atol: replay tolerance on the state vector.
+        steps: explicit steps per episode (position in ``episodes`` -> steps) instead of the
+            mined trigger events.
     """
     base = env.unwrapped
-    events = [(k, int(t)) for k, ep in enumerate(episodes) for t in _first_of_runs(trigger_steps(ep, mining))]
+    if steps is None:
+        events = [(k, int(t)) for k, ep in enumerate(episodes) for t in _first_of_runs(trigger_steps(ep, mining))]
+    else:
+        events = [(int(k), int(t)) for k, ts in steps.items() for t in ts]
     rng = np.random.default_rng(seed)
     if len(events) > max_states:
         events = [events[i] for i in sorted(rng.choice(len(events), max_states, replace=False))]
