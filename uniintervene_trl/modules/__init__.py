@@ -12,6 +12,20 @@ from .intervention import (
     make_intervention_module,
     save_intervention,
 )
+from .recovery import (
+    RecoveryActor,
+    RecoveryPolicy,
+    RecoveryPolicyConfig,
+    load_recovery_policy,
+    pad_token_sequences,
+    recovery_in_keys,
+    recovery_vocab_size,
+    save_recovery_policy,
+    special_token_ids,
+    strip_token_sequences,
+    teacher_forcing_inputs,
+    tokenize_chunks,
+)
 from .sac import ActorNet, CriticNet, make_encoder, make_sac_modules, obs_keys_for
 from .value import (
     INSTRUCTION_KEY,
@@ -51,4 +65,16 @@ __all__ = [
     "load_intervention",
     "make_intervention_module",
     "save_intervention",
+    "RecoveryActor",
+    "RecoveryPolicy",
+    "RecoveryPolicyConfig",
+    "load_recovery_policy",
+    "pad_token_sequences",
+    "recovery_in_keys",
+    "recovery_vocab_size",
+    "save_recovery_policy",
+    "special_token_ids",
+    "strip_token_sequences",
+    "teacher_forcing_inputs",
+    "tokenize_chunks",
 ]

@@ -30,6 +30,7 @@ from .proxy_value import (
     train_proxy_value,
     value_quality,
 )
+from .recovery import RecoveryLoss, evaluate_recovery_policy, train_recovery_policy
 from .sac import SACConfig, SACLearner
 from .sac_fused import FusedSAC, tanh_normal_rsample
 
@@ -64,4 +65,7 @@ __all__ = [
     "running_normalize_history",
     "train_intervention",
     "trigger_label_report",
+    "RecoveryLoss",
+    "evaluate_recovery_policy",
+    "train_recovery_policy",
 ]
