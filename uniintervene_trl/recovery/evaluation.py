@@ -216,3 +216,4 @@ def recovery_rates(results: Mapping[str, Sequence[RecoveryTrial]]) -> dict[str, 
                      "rise": float(np.mean([t.rise for t in trials])) if n else float("nan"),
                      "invalid_chunks": int(sum(t.invalid_chunks for t in trials))}
     return out
+

@@ -1,0 +1,183 @@
+"""Fit FAST, train the goal-conditioned recovery policy (and its w/o-goal ablation), measure recovery in sim.
+
+    python recipes/train_recovery.py --task PickEggplant --memory runs/memory/PickEggplant \\
+        --out runs/recovery/PickEggplant
+
+Reads what ``recipes/build_memory.py`` wrote (``<memory>/audit.json`` names the rollouts and
+the proxy value). Then:
+
+1. **FAST**: fit on every 8-step chunk (stride 1) of the train-split episodes' executed
+   actions; report round-trip RMSE and tokens per chunk on the chunks of the test split;
+2. **pi_rec** (Eq. 8) by BC on ALL mined candidates of the train split (``segments_train``),
+   validated on those of the validation split; the same for ``goal=False`` ("w/o Memory
+   Goal"); held-out token accuracy and decoded-chunk RMSE (normalized units);
+3. **recovery rate in simulation** from held-out failure states (the steps where the mined
+   trigger labels fire on test-split rollouts, restored with the sim snapshot): up to 2
+   chunks of retrieve -> decode -> 8 open-loop steps, a recovery when the privileged progress
+   rises by >= 0.2 with no unsafe step, against doing nothing (``zero``), the logged actions
+   (``logged``), the ``goal=False`` policy (``no_goal``) and, for scale, the scripted expert
+   closed-loop (``expert``, privileged);
+4. the task's record in ``docs/results/recovery.json`` gets the tokenizer, policy and rate
+   fields (``recipes/make_table.py --recovery`` renders them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+import ur7e_envs  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+
+from uniintervene_trl._keys import INSTRUCTION_EMBEDDING_KEY  # noqa: E402
+from uniintervene_trl.data import RolloutDataset  # noqa: E402
+from uniintervene_trl.modules.recovery import (  # noqa: E402
+    RecoveryActor,
+    RecoveryPolicyConfig,
+    recovery_vocab_size,
+    save_recovery_policy,
+    tokenize_chunks,
+)
+from uniintervene_trl.modules.value import InstructionEmbedding, load_proxy_value  # noqa: E402
+from uniintervene_trl.objectives.recovery import evaluate_recovery_policy, train_recovery_policy  # noqa: E402
+from uniintervene_trl.recovery import load_recovery_memory, score_episodes  # noqa: E402
+from uniintervene_trl.recovery.evaluation import failure_states, recovery_rates, run_recovery_trials  # noqa: E402
+from uniintervene_trl.results import DEFAULT_RECOVERY_RESULTS, upsert_recovery_result  # noqa: E402
+from uniintervene_trl.tokenizers import FASTConfig, FASTTokenizer, action_chunks, tokenizer_report  # noqa: E402
+
+logger = logging.getLogger("train_recovery")
+
+INSTRUCTION_DIM = 32
+
+
+def _chunks(dataset: RolloutDataset, split: str, horizon: int) -> np.ndarray:
+    out = [action_chunks(ep.get("action").numpy(), horizon) for ep in dataset.episodes(split)]
+    out = [c for c in out if c.shape[0]]
+    return np.concatenate(out, 0) if out else np.zeros((0, horizon, 7))
+
+
+def _with_tokens(seg: TensorDict, tok: FASTTokenizer, vocab: int, max_len: int, instruction: torch.Tensor
+                 ) -> tuple[TensorDict, float]:
+    seg = seg.to_tensordict() if hasattr(seg, "to_tensordict") else seg
+    tokens, truncated = tokenize_chunks(tok, seg["action_chunk"].numpy(), vocab, max_len)
+    seg.set("recovery_tokens", tokens)
+    seg.set(INSTRUCTION_EMBEDDING_KEY, instruction.expand(seg.shape[0], -1).clone())
+    return seg, float(np.asarray(truncated, dtype=float).mean()) if len(truncated) else 0.0
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", required=True)
+    p.add_argument("--memory", required=True, help="output folder of recipes/build_memory.py")
+    p.add_argument("--out", required=True)
+    p.add_argument("--epochs", type=int, default=30, help="paper: 30")
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=1e-4, help="paper head LR")
+    p.add_argument("--max-len", type=int, default=32)
+    p.add_argument("--states", type=int, default=60, help="held-out failure states for the recovery rate")
+    p.add_argument("--chunks", type=int, default=2)
+    p.add_argument("--min-rise", type=float, default=0.2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--results", default=DEFAULT_RECOVERY_RESULTS, help="recovery results file ('' to skip)")
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    t0 = time.perf_counter()
+    with open(os.path.join(args.memory, "audit.json")) as f:
+        audit = json.load(f)
+    if audit["task"] != args.task:
+        raise SystemExit(f"{args.memory} holds the memory of {audit['task']}, not {args.task}")
+    os.makedirs(args.out, exist_ok=True)
+    ds = RolloutDataset(audit["rollouts"])
+    net, _ = load_proxy_value(audit["value"])
+    instruction_text = ds.instructions.get(args.task, "")
+    instruction = InstructionEmbedding(INSTRUCTION_DIM)([instruction_text])[0]
+
+    # 1. FAST on the train split's chunks, reported on the test split's
+    fast_cfg = FASTConfig(max_len=args.max_len)
+    train_chunks, test_chunks = _chunks(ds, "train", fast_cfg.horizon), _chunks(ds, "test", fast_cfg.horizon)
+    tok = FASTTokenizer(fast_cfg).fit(train_chunks, meta={"task": args.task})
+    tok.save(os.path.join(args.out, "tokenizer"))
+    tok_report = tokenizer_report(tok, test_chunks)
+    logger.info("FAST: %d train / %d test chunks, vocab %d, RMSE %.4f, %.1f tokens per chunk",
+                len(train_chunks), len(test_chunks), tok.vocab_size, tok_report["rmse"], tok_report["tokens_per_chunk"])
+
+    # 2. pi_rec and its w/o-goal ablation on every candidate segment
+    vocab = recovery_vocab_size(tok)
+    seg_train, trunc_train = _with_tokens(TensorDict.load_memmap(os.path.join(args.memory, "segments_train")),
+                                          tok, vocab, args.max_len, instruction)
+    seg_val, trunc_val = _with_tokens(TensorDict.load_memmap(os.path.join(args.memory, "segments_val")),
+                                      tok, vocab, args.max_len, instruction)
+    obs_dim = seg_train["observation"].shape[-1]
+    policies, evals, histories = {}, {}, {}
+    for name, goal in (("goal", True), ("no_goal", False)):
+        cfg = RecoveryPolicyConfig(obs_dim=obs_dim, goal_obs_dim=obs_dim if goal else 0,
+                                   goal_state_dim=seg_train["recovery_goal", "state"].shape[-1] if goal else 0,
+                                   instruction_dim=INSTRUCTION_DIM, vocab_size=vocab, max_len=args.max_len, goal=goal)
+        policy, history = train_recovery_policy(seg_train, seg_val if seg_val.shape[0] else None, cfg,
+                                                epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                                                seed=args.seed)
+        save_recovery_policy(policy, os.path.join(args.out, f"policy_{name}"),
+                             {"task": args.task, "memory": os.path.normpath(args.memory), "epochs": args.epochs})
+        policies[name] = policy
+        histories[name] = history
+        evals[name] = evaluate_recovery_policy(policy, tok, seg_val) if seg_val.shape[0] else {}
+        logger.info("pi_rec %s: %s", name, evals[name])
+
+    # 3. recovery rate from held-out failure states
+    memory = load_recovery_memory(os.path.join(args.memory, "memory"), net.encoder, task=args.task)
+    env = ur7e_envs.make(args.task, obs_mode="state")
+    test_eps = score_episodes(net, ds, "test")
+    states = failure_states(env, ds, test_eps, max_states=args.states, horizon=args.chunks * 8, seed=args.seed)
+    actors = {name: RecoveryActor(pol.eval(), tok) for name, pol in policies.items()}
+
+    def with_goal(td):
+        memory.retrieve(td)
+        return actors["goal"](td)["recovery_chunk"].numpy()
+
+    def without_goal(td):
+        return actors["no_goal"](td)["recovery_chunk"].numpy()
+
+    sources = {"recovery": with_goal, "no_goal": without_goal, "zero": "zero", "logged": "logged",
+               "expert": "expert"}
+    trials = {name: run_recovery_trials(env, states, src, chunks=args.chunks, min_rise=args.min_rise,
+                                        instruction=instruction) for name, src in sources.items()}
+    rates = recovery_rates(trials)
+    for name, r in rates.items():
+        logger.info("recovery %-9s %.2f (unsafe %.2f, rise %.3f, %d states)", name, r["rate"], r["unsafe"], r["rise"],
+                    r["states"])
+
+    report = {"task": args.task, "fast": tok_report, "fast_chunks": {"train": len(train_chunks), "test": len(test_chunks)},
+              "segments": {"train": seg_train.shape[0], "val": seg_val.shape[0]},
+              "truncated": {"train": trunc_train, "val": trunc_val}, "policy": evals,
+              "history": histories, "recovery": rates, "seconds": time.perf_counter() - t0, "args": vars(args)}
+    with open(os.path.join(args.out, "report.json"), "w") as f:
+        json.dump(report, f, indent=1, default=float)
+    print(f"{args.task}: FAST RMSE {tok_report['rmse']:.4f}, {tok_report['tokens_per_chunk']:.1f} tokens/chunk | "
+          f"pi_rec token acc {evals['goal'].get('token_accuracy', float('nan')):.3f} | recovery "
+          + ", ".join(f"{k} {v['rate']:.2f}" for k, v in rates.items()) + f" ({len(states)} states)")
+    if args.results:
+        upsert_recovery_result(args.results, args.task, {
+            "tokenizer_rmse": tok_report["rmse"], "tokenizer_rmse_raw": tok_report["rmse_raw"],
+            "tokens_per_chunk": tok_report["tokens_per_chunk"], "tokenizer_vocab": tok.vocab_size,
+            "token_accuracy": evals["goal"].get("token_accuracy"), "chunk_rmse_raw": evals["goal"].get("chunk_rmse"),
+            "greedy_exact": evals["goal"].get("greedy_exact"), "valid_rate": evals["goal"].get("valid_rate"),
+            "no_goal_token_accuracy": evals["no_goal"].get("token_accuracy"),
+            "recovery_rate": rates["recovery"]["rate"], "recovery_states": rates["recovery"]["states"],
+            "recovery_unsafe": rates["recovery"]["unsafe"],
+            "baselines": {k: rates[k]["rate"] for k in ("zero", "logged", "no_goal")},
+            "expert_rate": rates["expert"]["rate"], "segments_train": seg_train.shape[0],
+        })
+
+
+if __name__ == "__main__":
+    main()
