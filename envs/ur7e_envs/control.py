@@ -29,7 +29,9 @@ import mujoco
 import numpy as np
 
 from .robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains
+from .rotations import euler_zyx, mat_from_euler_zyx, quat_to_mat, rotation_angle_between
 
+# the rotation helpers live in :mod:`ur7e_envs.rotations` (re-exported here for older imports)
 __all__ = ["ACTION_DIM", "ACTION_NAMES", "GRIPPER_THRESHOLD", "ACTIVE_ROT_LIMIT", "ControlConfig", "CartesianController",
            "validate_action", "rotation_angle_between", "quat_to_mat", "euler_zyx", "mat_from_euler_zyx"]
 
@@ -116,32 +118,6 @@ def validate_action(action) -> np.ndarray:
         dims = ", ".join(f"{i} ({ACTION_NAMES[i]})" for i in np.flatnonzero(bad))
         raise ValueError(f"action has non-finite values in dimension(s) {dims}: {a.tolist()}")
     return np.clip(a, -1.0, 1.0)
-
-
-def euler_zyx(r: np.ndarray) -> np.ndarray:
-    """``(roll, pitch, yaw)`` of ``r = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
-
-    Examples:
-        >>> np.round(euler_zyx(mat_from_euler_zyx([0.1, -0.2, 0.3])), 6).tolist()
-        [0.1, -0.2, 0.3]
-    """
-    r = np.asarray(r)
-    return np.array([np.arctan2(r[2, 1], r[2, 2]), np.arcsin(np.clip(-r[2, 0], -1.0, 1.0)),
-                     np.arctan2(r[1, 0], r[0, 0])])
-
-
-def mat_from_euler_zyx(rpy) -> np.ndarray:
-    """``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` from ``(roll, pitch, yaw)``."""
-    (cr, sr), (cp, sp), (cy, sy) = ((np.cos(a), np.sin(a)) for a in rpy)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    m = np.zeros(9)
-    mujoco.mju_quat2Mat(m, q)
-    return m.reshape(3, 3)
 
 
 class CartesianController:
@@ -343,13 +319,3 @@ class CartesianController:
             a[3:6] = np.clip(vel / cfg.rot_scale, -1.0, 1.0)
         a[6] = gripper
         return a
-
-
-def rotation_angle_between(mat_a: np.ndarray, mat_b: np.ndarray) -> float:
-    """Angle of the relative rotation between two rotation matrices [rad]."""
-    r = np.asarray(mat_a).T @ np.asarray(mat_b)
-    return float(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)))
-
-
-
-

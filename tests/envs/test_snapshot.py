@@ -11,8 +11,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import ur7e_envs  # noqa: E402
-from ur7e_envs.base import _DERIVED_FIELDS  # noqa: E402
-from ur7e_envs.snapshot import capture, restore  # noqa: E402
+from ur7e_envs.snapshot import _DERIVED_FIELDS, capture, restore  # noqa: E402
 from ur7e_envs.tasks.reach import ReachEnv  # noqa: E402
 from ur7e_envs.tasks.tube_insertion import TubeInsertionEnv  # noqa: E402
 

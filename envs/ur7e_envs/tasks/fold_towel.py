@@ -28,9 +28,10 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from ..base import TaskStatus, UR7eTaskEnv, top_down_mat
+from ..base import TaskStatus, UR7eTaskEnv
 from ..control import ControlConfig
 from ..robot import ImpedanceGains
+from ..rotations import top_down_mat
 
 __all__ = [
     "FoldTowelEnv",

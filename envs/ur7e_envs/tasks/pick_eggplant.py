@@ -45,9 +45,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..base import TaskStatus, UR7eTaskEnv, top_down_mat
+from ..base import TaskStatus, UR7eTaskEnv
 from ..control import ControlConfig
 from ..robot import GRIPPER_STROKE, ImpedanceGains
+from ..rotations import top_down_mat, yaw_quat
 
 __all__ = [
     "PickEggplantEnv",
@@ -143,10 +144,6 @@ GRASP_CANDIDATES = sorted(
     ),
     key=lambda c: abs(c[0]) + 0.06 * abs(c[1]),
 )
-
-
-def _yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
 
 
 def _seg_point_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -290,7 +287,7 @@ class PickEggplantEnv(UR7eTaskEnv):
     def _reset_task(self, rng: np.random.Generator):
         m = self.model
         egg, yaw, placed = self._sample_layout(rng)
-        self.set_free_body_pose("eggplant", [egg[0], egg[1], EGGPLANT_RADIUS], _yaw_quat(yaw))
+        self.set_free_body_pose("eggplant", [egg[0], egg[1], EGGPLANT_RADIUS], yaw_quat(yaw))
         self._egg_rest_z = EGGPLANT_RADIUS
         # park the whole pool, then bring in the chosen ones
         for i in range(len(DISTRACTOR_POOL)):
@@ -306,7 +303,7 @@ class PickEggplantEnv(UR7eTaskEnv):
         for k, p, dyaw in placed:
             dis = DISTRACTOR_POOL[k]
             pos = [p[0], p[1], dis.rest_z]
-            self.set_free_body_pose(f"distractor{k}", pos, _yaw_quat(dyaw))
+            self.set_free_body_pose(f"distractor{k}", pos, yaw_quat(dyaw))
             g, b = self._dis_geoms[k], self._dis_bodies[k]
             m.geom_contype[g] = self._dis_contype[k]
             m.geom_conaffinity[g] = self._dis_conaff[k]

@@ -63,9 +63,10 @@ import math
 import mujoco
 import numpy as np
 
-from ..base import TaskStatus, UR7eTaskEnv, top_down_mat
+from ..base import TaskStatus, UR7eTaskEnv
 from ..control import GRIPPER_THRESHOLD, ControlConfig
 from ..robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains
+from ..rotations import mat_to_quat, pitch_quat, top_down_mat
 
 __all__ = ["RAMInsertionEnv"]
 
@@ -110,10 +111,6 @@ RESET_YAW_NOISE = 0.05
 
 _FIXTURE = 'contype="4" conaffinity="5"'
 _VISUAL = 'contype="0" conaffinity="0"'
-
-
-def _quat_y(angle: float) -> np.ndarray:
-    return np.array([math.cos(angle / 2), 0.0, math.sin(angle / 2), 0.0])
 
 
 def _wrap_half_pi(a: float) -> float:
@@ -290,9 +287,9 @@ class RAMInsertionEnv(UR7eTaskEnv):
             r = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
             pivot = np.array([sgn * (WALL_HALF_LEN + 0.0015), 0.0, pivot_z])
             m.geom_pos[lever] = pivot + r @ np.array([0.0, 0.0, lever_half])
-            m.geom_quat[lever] = _quat_y(ang)
+            m.geom_quat[lever] = pitch_quat(ang)
             m.geom_pos[tooth] = pivot + r @ np.array([-sgn * 0.0042, 0.0, 2 * lever_half - 0.0012])
-            m.geom_quat[tooth] = _quat_y(ang)
+            m.geom_quat[tooth] = pitch_quat(ang)
 
     # ------------------------------------------------------------------ reset
     def _reset_task(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
@@ -333,9 +330,7 @@ class RAMInsertionEnv(UR7eTaskEnv):
         tcp = self.controller.tcp_pos
         r_t = self.controller.tcp_mat
         r_m = r_t @ np.diag([1.0, -1.0, -1.0])
-        q = np.zeros(4)
-        mujoco.mju_mat2Quat(q, r_m.reshape(9))
-        self.set_free_body_pose("ram", tcp + r_t[:, 2] * HOLD_OFFSET, q)
+        self.set_free_body_pose("ram", tcp + r_t[:, 2] * HOLD_OFFSET, mat_to_quat(r_m))
         mujoco.mj_kinematics(self.model, d)
         self._set_grasp(True)
         self.deactivate_eq("seat")

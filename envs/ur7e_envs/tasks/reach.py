@@ -10,8 +10,9 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..base import TaskStatus, UR7eTaskEnv, top_down_mat
+from ..base import TaskStatus, UR7eTaskEnv
 from ..control import ControlConfig
+from ..rotations import top_down_mat
 
 __all__ = ["ReachEnv"]
 
