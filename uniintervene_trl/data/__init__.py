@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from .agreement import LabelAgreement, label_agreement, stagnation_ground_truth
 from .demos import ExpertPolicy, collect_demos, load_demo_dataset, task_instruction
 from .episodes import (
     EPISODE_KEYS,
@@ -10,20 +11,12 @@ from .episodes import (
     select_transition_keys,
     upgrade_episode_log,
 )
-from .labels import (
-    LabelAgreement,
+from .mining import (
     MiningConfig,
     MiningRule,
     add_trigger_targets,
-    label_agreement,
     label_statistics,
     mine_trigger_labels,
-    minmax_normalize,
-    nttg_labels,
-    running_minmax,
-    stagnation_ground_truth,
-    temporal_value_risk,
-    value_history,
 )
 from .nstep import nstep_transitions
 from .replay import AGENT, HUMAN, POLICY, InterventionReplayBuffer, tag_transitions
@@ -37,6 +30,13 @@ from .rollouts import (
     SplitConfig,
     assign_splits,
     collect_rollouts,
+)
+from .targets import (
+    minmax_normalize,
+    nttg_labels,
+    running_minmax,
+    temporal_value_risk,
+    value_history,
 )
 
 __all__ = [

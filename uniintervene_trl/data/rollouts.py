@@ -50,8 +50,8 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from .episodes import EpisodeLog, load_episodes, select_transition_keys
-from .labels import nttg_labels
 from .replay import AGENT, HUMAN, tag_transitions
+from .targets import nttg_labels
 
 if TYPE_CHECKING:
     from ur7e_envs.operator import OperatorConfig
