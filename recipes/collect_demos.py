@@ -15,6 +15,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import ur7e_envs  # noqa: E402
+from ur7e_envs.types import OBS_MODES  # noqa: E402
 
 from uniintervene_trl.data import collect_demos  # noqa: E402
 from uniintervene_trl.modules import obs_keys_for  # noqa: E402
@@ -24,7 +25,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", nargs="+", choices=ur7e_envs.TASKS, default=list(ur7e_envs.TASKS))
     p.add_argument("--num", type=int, default=20)
-    p.add_argument("--obs-mode", default="state", choices=["state", "pixels", "state+pixels"])
+    p.add_argument("--obs-mode", default="state", choices=OBS_MODES)
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--out", default="runs/demos", help="folder; one sub-folder per task")
     args = p.parse_args()

@@ -25,7 +25,9 @@ from dataclasses import replace
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import ur7e_envs  # noqa: E402
+from ur7e_envs.types import OBS_MODES  # noqa: E402
 
+from uniintervene_trl._keys import ROLLOUT_SEED_BASE  # noqa: E402
 from uniintervene_trl.data import PerturbationConfig, RolloutConfig, collect_rollouts  # noqa: E402
 
 
@@ -44,9 +46,10 @@ def main() -> None:
     p.add_argument("--task", required=True, choices=[*ur7e_envs.TASKS, *ur7e_envs.EXTRA_TASKS])
     p.add_argument("--episodes", type=int, default=40)
     p.add_argument("--out", required=True, help="run folder (gets episodes/ and rollout_config.jsonl)")
-    p.add_argument("--obs-mode", default="state", choices=["state", "pixels", "state+pixels"])
+    p.add_argument("--obs-mode", default="state", choices=OBS_MODES)
     p.add_argument("--image-size", type=int, default=128)
-    p.add_argument("--seed", type=int, default=2_000_000, help="reset seed of episode 0 (episode i: seed + i)")
+    p.add_argument("--seed", type=int, default=ROLLOUT_SEED_BASE,
+                   help="reset seed of episode 0 (episode i: seed + i)")
     p.add_argument("--max-episode-steps", type=int, default=None, help="horizon override")
     p.add_argument("--modes", type=_probs, default=None, help="episode mode probabilities")
     p.add_argument("--kinds", type=_probs, default=None, help="perturbation kind probabilities")

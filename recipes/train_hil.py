@@ -31,6 +31,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import ur7e_envs  # noqa: E402
 from ur7e_envs.operator import OperatorConfig  # noqa: E402
+from ur7e_envs.types import OBS_MODES  # noqa: E402
 
 from uniintervene_trl.objectives import SACConfig  # noqa: E402
 from uniintervene_trl.results import DEFAULT_RESULTS, append_run, git_commit, run_record  # noqa: E402
@@ -41,7 +42,7 @@ BOOL = "bool"
 CONFIG_FLAGS: list[tuple[str, type, str, object, tuple | None, str]] = [
     ("--steps", HILConfig, "total_steps", int, None, "env steps of training"),
     ("--utd", HILConfig, "utd", float, None, "learner steps per env step"),
-    ("--obs-mode", HILConfig, "obs_mode", str, ("state", "pixels", "state+pixels"), "observation mode"),
+    ("--obs-mode", HILConfig, "obs_mode", str, OBS_MODES, "observation mode"),
     ("--eval-every", HILConfig, "eval_every", int, None, "env steps between evaluations (0: only at the end)"),
     ("--eval-episodes", HILConfig, "eval_episodes", int, None, "episodes per evaluation"),
     ("--checkpoint-every", HILConfig, "checkpoint_every", int, None, "env steps between checkpoints"),

@@ -26,6 +26,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
+from uniintervene_trl._keys import OBS_MODES  # noqa: E402
 from uniintervene_trl.data import RolloutDataset  # noqa: E402
 from uniintervene_trl.modules import save_proxy_value  # noqa: E402
 from uniintervene_trl.objectives import (  # noqa: E402
@@ -71,7 +72,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rollouts", nargs="+", required=True, help="run folders holding episodes/")
     p.add_argument("--out", required=True, help="output folder (value/, quality.json, history.json, PNG)")
-    p.add_argument("--obs-mode", default="state", choices=["state", "pixels", "state+pixels"])
+    p.add_argument("--obs-mode", default="state", choices=OBS_MODES)
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--max-epochs", type=int, default=ProxyValueTrainConfig.max_epochs)
     p.add_argument("--batch-size", type=int, default=ProxyValueTrainConfig.batch_size)

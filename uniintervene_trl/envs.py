@@ -35,7 +35,9 @@ from torchrl.envs import (
 )
 from torchrl.envs.libs.gym import GymWrapper, default_info_dict_reader
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from ._keys import EXECUTED_ACTION_KEY, INTERVENER_KEY, PIXEL_KEYS, POLICY_ACTION_KEY
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # also set by the package __init__, before any MuJoCo import
 
 __all__ = ["INFO_KEYS", "PIXEL_KEYS", "InfoReader", "info_spec", "make_gym_env", "make_env"]
 
@@ -43,13 +45,12 @@ __all__ = ["INFO_KEYS", "PIXEL_KEYS", "InfoReader", "info_spec", "make_gym_env",
 INFO_KEYS: tuple[str, ...] = (
     "success",
     "progress",
-    "intervener",
-    "policy_action",
-    "executed_action",
+    INTERVENER_KEY,
+    POLICY_ACTION_KEY,
+    EXECUTED_ACTION_KEY,
     "sim_error",
     "unsafe",
 )
-PIXEL_KEYS: tuple[str, str] = ("pixels_scene", "pixels_wrist")
 
 
 def info_spec(action_dim: int = 7) -> Composite:

@@ -7,17 +7,21 @@ Importing the package registers ``ur7e_envs/<Task>-v0`` for the five tasks::
     obs, info = env.reset(seed=0)
     obs, reward, terminated, truncated, info = env.step(env.unwrapped.expert_action())
 
-See :mod:`ur7e_envs.operator` for the simulated human operator wrapper and
-:mod:`ur7e_envs.snapshot` for saving / restoring an env's state (``env.unwrapped.get_state()``).
+See :mod:`ur7e_envs.operator` for the simulated human operator wrapper,
+:mod:`ur7e_envs.snapshot` for saving / restoring an env's state (``env.unwrapped.get_state()``)
+and :mod:`ur7e_envs.types` for the shared names (observation modes, cameras, the
+:class:`~ur7e_envs.types.Intervener` tags).
 """
 
 from __future__ import annotations
 
 import gymnasium as gym
 
-from . import snapshot
+from . import snapshot, types
+from .types import OBS_MODES, Intervener, ObsMode
 
-__all__ = ["TASKS", "TASK_CLASSES", "EXTRA_TASKS", "env_id", "make", "snapshot"]
+__all__ = ["TASKS", "TASK_CLASSES", "EXTRA_TASKS", "OBS_MODES", "Intervener", "ObsMode", "env_id", "make", "snapshot",
+           "types"]
 
 #: task name -> (entry point, horizon in 10 Hz steps)
 TASK_CLASSES: dict[str, tuple[str, int]] = {

@@ -7,6 +7,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from .types import INTERVENER_KEY, Intervener
+
 __all__ = ["EpisodeStats", "run_episode", "run_expert", "summarize"]
 
 
@@ -60,7 +62,7 @@ def run_episode(
         obs, reward, terminated, truncated, info = env.step(action)
         steps += 1
         progress.append(info["progress"])
-        interventions += int(info.get("intervener", 0) == 2)
+        interventions += int(info.get(INTERVENER_KEY, Intervener.POLICY) == Intervener.HUMAN)
         success = success or bool(info["success"])
         sim_error = sim_error or bool(info.get("sim_error", False))
         if terminated or truncated:

@@ -60,11 +60,13 @@ import gymnasium as gym
 import numpy as np
 
 from .control import ACTION_DIM, validate_action
+from .types import EXECUTED_ACTION_KEY, INTERVENER_KEY, POLICY_ACTION_KEY, Intervener
 
 __all__ = [
     "POLICY",
     "AGENT",
     "HUMAN",
+    "Intervener",
     "OperatorConfig",
     "OperatorPhase",
     "SimulatedOperator",
@@ -72,8 +74,8 @@ __all__ = [
     "OperatorWrapper",
 ]
 
-#: values of ``info["intervener"]``
-POLICY, AGENT, HUMAN = 0, 1, 2
+#: values of ``info["intervener"]`` (members of :class:`~ur7e_envs.types.Intervener`)
+POLICY, AGENT, HUMAN = Intervener.POLICY, Intervener.AGENT, Intervener.HUMAN
 
 
 @dataclass(frozen=True)
@@ -282,9 +284,9 @@ class InterventionInfoWrapper(gym.Wrapper):
 
     def _tag(self, info: dict, policy_action, executed, intervener: int) -> dict:
         info = dict(info)
-        info["intervener"] = np.int64(intervener)
-        info["policy_action"] = np.asarray(policy_action, dtype=np.float32)
-        info["executed_action"] = np.asarray(executed, dtype=np.float32)
+        info[INTERVENER_KEY] = np.int64(intervener)
+        info[POLICY_ACTION_KEY] = np.asarray(policy_action, dtype=np.float32)
+        info[EXECUTED_ACTION_KEY] = np.asarray(executed, dtype=np.float32)
         return info
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -17,6 +17,7 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from .._keys import DEMO_SEED_BASE, INTERVENER_KEY
 from .episodes import EpisodeLog, load_episodes
 from .replay import HUMAN, tag_transitions
 
@@ -61,7 +62,7 @@ def collect_demos(
     *,
     obs_mode: str = "state",
     image_size: int = 128,
-    seed: int = 1_000_000,
+    seed: int = DEMO_SEED_BASE,
     max_attempts: int | None = None,
     obs_keys: Sequence[NestedKey] = ("observation",),
 ) -> list[TensorDictBase]:
@@ -73,8 +74,9 @@ def collect_demos(
         out_dir: write them as an episode log here (``None``: only return them).
         obs_mode: observation mode.
         image_size: camera resolution.
-        seed: reset seed of the first attempt (attempt ``i`` uses ``seed + i``; disjoint from
-            evaluation seeds 10_000+ and from training seeds, which are hashed).
+        seed: reset seed of the first attempt (attempt ``i`` uses ``seed + i``; default
+            :data:`~uniintervene_trl._keys.DEMO_SEED_BASE`, disjoint from the evaluation seeds
+            ``EVAL_SEED_BASE + i`` and from the training seeds, which are hashed).
         max_attempts: give up after this many attempts (default ``3 * num_demos``).
         obs_keys: observation keys to store.
     """
@@ -95,7 +97,7 @@ def collect_demos(
             if not bool(td["next", "success"].any()):
                 continue
             td = tag_transitions(td)
-            td.set("intervener", torch.full_like(td["intervener"], HUMAN))
+            td.set(INTERVENER_KEY, torch.full_like(td[INTERVENER_KEY], HUMAN))
             if log is not None:
                 log.append(td, {"episode": len(demos), "seed": seed + i, "task": task, "obs_mode": obs_mode,
                                 "instruction": task_instruction(task), "success": True, "demo": True,

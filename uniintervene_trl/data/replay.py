@@ -25,19 +25,21 @@ from tensordict import NestedKey, TensorDictBase
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, ReplayBuffer
 from torchrl.data.replay_buffers import OfflineToOnlineReplayBuffer
 
+from .._keys import ACTION_KEY, EXECUTED_ACTION_KEY, INTERVENER_KEY, POLICY_ACTION_KEY, Intervener
 from .._utils import atomic_dir
 
-__all__ = ["POLICY", "AGENT", "HUMAN", "tag_transitions", "InterventionReplayBuffer"]
+__all__ = ["POLICY", "AGENT", "HUMAN", "Intervener", "tag_transitions", "InterventionReplayBuffer"]
 
-POLICY, AGENT, HUMAN = 0, 1, 2
+#: the ``intervener`` tags (members of :class:`~uniintervene_trl._keys.Intervener`)
+POLICY, AGENT, HUMAN = Intervener.POLICY, Intervener.AGENT, Intervener.HUMAN
 
 
 def tag_transitions(
     data: TensorDictBase,
     *,
-    executed_key: NestedKey = ("next", "executed_action"),
-    policy_action_key: NestedKey = ("next", "policy_action"),
-    intervener_key: NestedKey = ("next", "intervener"),
+    executed_key: NestedKey = ("next", EXECUTED_ACTION_KEY),
+    policy_action_key: NestedKey = ("next", POLICY_ACTION_KEY),
+    intervener_key: NestedKey = ("next", INTERVENER_KEY),
 ) -> TensorDictBase:
     """Write the per-transition tags at the root: ``action`` = executed action, etc.
 
@@ -56,15 +58,15 @@ def tag_transitions(
     """
     keys = data.keys(True, True)
     if executed_key in keys:
-        data.set("action", data.get(executed_key).to(data.get("action").dtype))
+        data.set(ACTION_KEY, data.get(executed_key).to(data.get(ACTION_KEY).dtype))
     if policy_action_key in keys:
-        data.set("policy_action", data.get(policy_action_key))
-    elif "policy_action" not in keys:
-        data.set("policy_action", data.get("action").clone())
+        data.set(POLICY_ACTION_KEY, data.get(policy_action_key))
+    elif POLICY_ACTION_KEY not in keys:
+        data.set(POLICY_ACTION_KEY, data.get(ACTION_KEY).clone())
     if intervener_key in keys:
-        data.set("intervener", data.get(intervener_key).to(torch.int64))
-    elif "intervener" not in keys:
-        data.set("intervener", torch.zeros(*data.shape, 1, dtype=torch.int64))
+        data.set(INTERVENER_KEY, data.get(intervener_key).to(torch.int64))
+    elif INTERVENER_KEY not in keys:
+        data.set(INTERVENER_KEY, torch.full((*data.shape, 1), int(Intervener.POLICY), dtype=torch.int64))
     return data
 
 
@@ -117,7 +119,7 @@ class InterventionReplayBuffer:
         storage: Literal["memory", "disk"] = "memory",
         scratch_dir: str | None = None,
         route_to_demo: tuple[int, ...] = (HUMAN,),
-        intervener_key: NestedKey = "intervener",
+        intervener_key: NestedKey = INTERVENER_KEY,
         demo_only: tuple[int, ...] = (),
     ):
         if not 0.0 <= demo_fraction <= 1.0:

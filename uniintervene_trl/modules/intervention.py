@@ -48,15 +48,16 @@ from tensordict import NestedKey
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from .._keys import ACTION_KEY, INSTRUCTION_KEY, NUM_CAMERAS, OBS_MODES, ObsMode, obs_keys
 from .._utils import atomic_dir
 from .encoders import PixelStateEncoder, mlp
-from .sac import obs_keys_for
 
 __all__ = [
     "INTERVENTION_OUT_KEYS",
     "InterventionConfig",
     "InterventionNet",
     "ScoreKind",
+    "VALUE_HISTORY_KEY",
     "default_in_keys",
     "load_intervention",
     "make_intervention_module",
@@ -64,7 +65,8 @@ __all__ = [
 ]
 
 ScoreKind = Literal["risk", "trigger"]
-ObsMode = Literal["state", "pixels", "state+pixels"]
+#: the value-history window key (``[..., K + 1]`` proxy values ``V_{t-K..t}``)
+VALUE_HISTORY_KEY: NestedKey = "value_history"
 
 #: default output keys of the module, by role (override with ``out_keys`` of
 #: :func:`make_intervention_module`)
@@ -142,7 +144,7 @@ class InterventionConfig:
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         if not self.hidden:
             raise ValueError("InterventionConfig.hidden needs at least one width")
-        if self.obs_mode not in ("state", "pixels", "state+pixels"):
+        if self.obs_mode not in OBS_MODES:
             raise ValueError(f"unknown obs_mode {self.obs_mode!r}")
         if self.score not in ("risk", "trigger"):
             raise ValueError(f"InterventionConfig.score must be 'risk' or 'trigger', got {self.score!r}")
@@ -189,7 +191,7 @@ class InterventionNet(nn.Module):
             self.obs_encoder: nn.Module | None = None
             obs_features = c.state_dim
         else:
-            self.obs_encoder = PixelStateEncoder(2, c.state_dim, image_size=c.image_size)
+            self.obs_encoder = PixelStateEncoder(NUM_CAMERAS, c.state_dim, image_size=c.image_size)
             obs_features = self.obs_encoder.out_features
         in_features = obs_features + c.instruction_dim + c.action_dim
         self.backbone = mlp(in_features, c.hidden[:-1], c.hidden[-1], final_activation=True)
@@ -211,7 +213,7 @@ class InterventionNet(nn.Module):
     @property
     def num_obs_inputs(self) -> int:
         """Number of observation tensors ``forward`` takes first."""
-        return 1 if self.config.obs_mode == "state" else 3
+        return 1 if self.config.obs_mode == "state" else NUM_CAMERAS + 1
 
     @torch.no_grad()
     def set_normalization(self, loc: torch.Tensor, scale: torch.Tensor, min_scale: float = 1e-3) -> None:
@@ -289,11 +291,16 @@ def _output_roles(config: InterventionConfig) -> list[str]:
     return roles + ["risk", "trigger_logit", "trigger_score", "score"]
 
 
-def default_in_keys(config: InterventionConfig, *, action_key: NestedKey = "action",
-                    history_key: NestedKey = "value_history",
-                    instruction_key: NestedKey = "instruction_embedding") -> list[NestedKey]:
-    """The keys the module reads by default: observation keys, [instruction,] action, history."""
-    keys: list[NestedKey] = list(obs_keys_for(config.obs_mode))
+def default_in_keys(config: InterventionConfig, *, action_key: NestedKey = ACTION_KEY,
+                    history_key: NestedKey = VALUE_HISTORY_KEY,
+                    instruction_key: NestedKey = INSTRUCTION_KEY) -> list[NestedKey]:
+    """The keys the module reads by default: observation keys, [instruction,] action, history.
+
+    Examples:
+        >>> default_in_keys(InterventionConfig(state_dim=3, instruction_dim=4))
+        ['observation', 'instruction_embedding', 'action', 'value_history']
+    """
+    keys: list[NestedKey] = obs_keys(config.obs_mode)
     if config.instruction_dim:
         keys.append(instruction_key)
     return keys + [action_key, history_key]

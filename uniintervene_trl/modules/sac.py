@@ -23,6 +23,7 @@ from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import NormalParamExtractor, ProbabilisticActor, TanhNormal, ValueOperator
 
+from .._keys import NUM_CAMERAS, obs_keys
 from .encoders import FlatEncoder, PixelStateEncoder, mlp
 
 __all__ = ["EncoderKind", "obs_keys_for", "make_encoder", "ActorNet", "CriticNet", "make_sac_modules"]
@@ -31,12 +32,13 @@ EncoderKind = Literal["state", "pixels"]
 
 
 def obs_keys_for(obs_mode: str) -> list[str]:
-    """Observation keys a policy reads in an obs mode (``progress`` is never among them)."""
-    if obs_mode == "state":
-        return ["observation"]
-    if obs_mode in ("pixels", "state+pixels"):
-        return ["pixels_scene", "pixels_wrist", "observation"]
-    raise ValueError(f"unknown obs_mode {obs_mode!r}")
+    """Observation keys a policy reads in an obs mode: :func:`uniintervene_trl._keys.obs_keys`.
+
+    Examples:
+        >>> obs_keys_for("pixels")
+        ['pixels_scene', 'pixels_wrist', 'observation']
+    """
+    return obs_keys(obs_mode)  # type: ignore[return-value]
 
 
 def make_encoder(obs_mode: str, state_dim: int, image_size: int = 128,
@@ -47,7 +49,7 @@ def make_encoder(obs_mode: str, state_dim: int, image_size: int = 128,
         return FlatEncoder(state_dim, *(obs_scaling or (None, None)))
     if obs_scaling is not None:
         raise ValueError(f"fixed observation scaling is only implemented for obs_mode='state', got {obs_mode!r}")
-    return PixelStateEncoder(2, state_dim, image_size=image_size)
+    return PixelStateEncoder(NUM_CAMERAS, state_dim, image_size=image_size)
 
 
 class ActorNet(nn.Module):

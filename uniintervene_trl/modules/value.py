@@ -32,6 +32,7 @@ from tensordict import NestedKey
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from .._keys import INSTRUCTION_KEY, NUM_CAMERAS, OBS_MODES, ObsMode, obs_keys
 from .._utils import atomic_dir
 from .encoders import PixelStateEncoder, mlp
 
@@ -47,10 +48,6 @@ __all__ = [
     "load_proxy_value",
 ]
 
-ObsMode = Literal["state", "pixels", "state+pixels"]
-
-#: the TensorDict key of the instruction embedding read by an instruction-conditioned value
-INSTRUCTION_KEY: NestedKey = "instruction_embedding"
 _FORMAT = "uniintervene_trl.proxy_value/1"
 _WEIGHTS = "weights.pt"
 _CONFIG = "config.json"
@@ -128,11 +125,11 @@ class ValueEncoder(nn.Module):
     def __init__(self, state_dim: int, *, obs_mode: ObsMode = "state", hidden: Sequence[int] = (256, 256),
                  latent_dim: int = 128, instruction_dim: int = 0, image_size: int = 128):
         super().__init__()
-        if obs_mode not in ("state", "pixels", "state+pixels"):
+        if obs_mode not in OBS_MODES:
             raise ValueError(f"unknown obs_mode {obs_mode!r}")
         self.obs_mode = obs_mode
         self.instruction_dim = instruction_dim
-        self.num_cameras = 0 if obs_mode == "state" else 2
+        self.num_cameras = 0 if obs_mode == "state" else NUM_CAMERAS
         self.register_buffer("obs_loc", torch.zeros(state_dim))
         self.register_buffer("obs_scale", torch.ones(state_dim))
         if self.num_cameras:
@@ -226,19 +223,13 @@ class ProxyValue(nn.Module):
 
 
 def value_in_keys(obs_mode: ObsMode = "state", instruction: bool = False) -> list[NestedKey]:
-    """The TensorDict keys a :class:`ProxyValue` of this mode reads, in order.
+    """The TensorDict keys a :class:`ProxyValue` of this mode reads, in order (:func:`~uniintervene_trl._keys.obs_keys`).
 
     Examples:
         >>> value_in_keys("pixels", instruction=True)
         ['pixels_scene', 'pixels_wrist', 'observation', 'instruction_embedding']
     """
-    if obs_mode == "state":
-        keys: list[NestedKey] = ["observation"]
-    elif obs_mode in ("pixels", "state+pixels"):
-        keys = ["pixels_scene", "pixels_wrist", "observation"]
-    else:
-        raise ValueError(f"unknown obs_mode {obs_mode!r}")
-    return keys + ([INSTRUCTION_KEY] if instruction else [])
+    return obs_keys(obs_mode, instruction)
 
 
 class _ValueAndHeads(nn.Module):

@@ -38,6 +38,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from ..data.labels import (
+    DEFAULT_MIN_RANGE,
     MiningConfig,
     add_trigger_targets,
     label_agreement,
@@ -188,7 +189,9 @@ class TargetConfig:
     """How :func:`prepare_intervention_data` builds the targets.
 
     Args:
-        K: TVR window and history length (Eq. 5, Eq. 6: 8).
+        history_len: ``K``, the TVR window and value-history length (Eq. 5, Eq. 6: 8; the
+            windows hold ``K + 1`` values, so it must equal the module's
+            :attr:`~uniintervene_trl.modules.intervention.InterventionConfig.history_len`).
         eps: expected progress rate of Eq. (5) (0.005).
         gamma_r: trend discount of Eq. (5) (0.9).
         mining: the trigger-label mining thresholds. The default mines on the RUNNING
@@ -209,7 +212,7 @@ class TargetConfig:
         batch_size: inference batch of the frozen networks.
     """
 
-    K: int = 8
+    history_len: int = 8
     eps: float = 0.005
     gamma_r: float = 0.9
     mining: MiningConfig = field(default_factory=lambda: MiningConfig(scope="running"))
@@ -293,7 +296,7 @@ def prepare_intervention_data(
             td.set(INTERVENTION_TARGET_KEYS["q"], _batched(value_fn, nxt, cfg.batch_size).reshape(T, 1))
             td.set(INTERVENTION_TARGET_KEYS["latent"], _batched(target_encoder, nxt, cfg.batch_size).reshape(T, -1))
             td.set("value", v)
-            add_trigger_targets(td, "value", K=cfg.K, eps=cfg.eps, gamma_r=cfg.gamma_r, mining=cfg.mining)
+            add_trigger_targets(td, "value", K=cfg.history_len, eps=cfg.eps, gamma_r=cfg.gamma_r, mining=cfg.mining)
             del td["value"]
             if cfg.history_normalization == "running":
                 td.set(INTERVENTION_TARGET_KEYS["history"],
@@ -315,7 +318,8 @@ def prepare_intervention_data(
     return torch.cat(out, 0)
 
 
-def running_normalize_history(history: torch.Tensor, values: torch.Tensor, min_range: float = 0.1) -> torch.Tensor:
+def running_normalize_history(history: torch.Tensor, values: torch.Tensor,
+                              min_range: float = DEFAULT_MIN_RANGE) -> torch.Tensor:
     """Min-max normalize each window ``V_{t-K..t}`` by the running min / max of ``V_0..V_t`` (causal).
 
     ``(V - min_{s<=t} V_s) / max(max_{s<=t} V_s - min_{s<=t} V_s, min_range)``: the online

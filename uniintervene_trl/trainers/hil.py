@@ -48,12 +48,13 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
 
+from .._keys import EVAL_SEED_BASE, obs_keys
 from .._utils import atomic_dir
 from ..data.episodes import EpisodeLog, select_transition_keys
 from ..data.nstep import nstep_transitions
 from ..data.replay import AGENT, HUMAN, InterventionReplayBuffer, tag_transitions
 from ..envs import make_env
-from ..modules.sac import make_sac_modules, obs_keys_for
+from ..modules.sac import make_sac_modules
 from ..objectives.sac import SACConfig, SACLearner
 
 __all__ = ["HILConfig", "MethodSpec", "METHODS", "register_method", "HILTrainer", "evaluate_policy",
@@ -188,13 +189,13 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, incomplete or corrupt."""
 
 
-def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 20, seed_offset: int = 10_000,
+def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 20, seed_offset: int = EVAL_SEED_BASE,
                     image_size: int = 128, deterministic: bool = True, env_kwargs: dict | None = None
                     ) -> dict[str, float]:
     """Success rate of a policy over ``episodes`` held-out seeds, without any takeover.
 
-    Seeds ``seed_offset + i`` are never used for training (training seeds are hashed from the
-    run seed and episode index). The actor acts deterministically (its mode) by default.
+    Seeds ``seed_offset + i`` (default :data:`~uniintervene_trl._keys.EVAL_SEED_BASE`) are never
+    used for training (training seeds are hashed from the run seed and episode index). The actor acts deterministically (its mode) by default.
 
     Returns:
         ``success_rate``, ``mean_length``, ``episodes``, and the privileged task progress of the
@@ -255,7 +256,7 @@ class HILTrainer:
             )
         os.makedirs(run_dir, exist_ok=True)
         torch.set_num_threads(cfg.num_threads)
-        self.obs_keys = obs_keys_for(cfg.obs_mode)
+        self.obs_keys = obs_keys(cfg.obs_mode)
         self.ckpt_dir = os.path.join(run_dir, "checkpoints", "latest")
         state = self._read_checkpoint() if resume else None
         if not resume:
