@@ -17,7 +17,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import ur7e_envs  # noqa: E402
 from ur7e_envs.types import OBS_MODES  # noqa: E402
 
-from uniintervene_trl.data import collect_demos  # noqa: E402
+from uniintervene_trl.collectors import collect_demos  # noqa: E402
 from uniintervene_trl.modules import obs_keys_for  # noqa: E402
 
 

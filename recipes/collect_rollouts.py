@@ -28,7 +28,7 @@ import ur7e_envs  # noqa: E402
 from ur7e_envs.types import OBS_MODES  # noqa: E402
 
 from uniintervene_trl._keys import ROLLOUT_SEED_BASE  # noqa: E402
-from uniintervene_trl.data import PerturbationConfig, RolloutConfig, collect_rollouts  # noqa: E402
+from uniintervene_trl.collectors import PerturbationConfig, RolloutConfig, collect_rollouts  # noqa: E402
 
 
 def _probs(text: str) -> dict[str, float]:

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import contextlib
+import importlib
 import os
 import shutil
+import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any
 
-__all__ = ["atomic_dir"]
+__all__ = ["atomic_dir", "moved_names"]
 
 
 @contextlib.contextmanager
@@ -40,3 +43,30 @@ def atomic_dir(path: str) -> Iterator[str]:
     os.replace(tmp, path)
     if os.path.exists(old):
         shutil.rmtree(old)
+
+
+def moved_names(module: str, homes: Mapping[str, str]) -> Callable[[str], Any]:
+    """A module ``__getattr__`` that keeps names moved to other modules importable from ``module``.
+
+    ``homes`` maps each moved name to the module that defines it now; the first access imports
+    that module (so the old home need not import it, e.g. when it sits in a lower layer) and
+    caches the object in ``module``'s namespace.
+
+    Examples:
+        >>> import types
+        >>> old = sys.modules["old_home"] = types.ModuleType("old_home")
+        >>> old.__getattr__ = moved_names("old_home", {"dedent": "textwrap"})
+        >>> from old_home import dedent
+        >>> dedent.__module__, "dedent" in vars(old)
+        ('textwrap', True)
+        >>> del sys.modules["old_home"]
+    """
+
+    def __getattr__(name: str) -> Any:
+        if name not in homes:
+            raise AttributeError(f"module {module!r} has no attribute {name!r}")
+        value = getattr(importlib.import_module(homes[name]), name)
+        setattr(sys.modules[module], name, value)
+        return value
+
+    return __getattr__

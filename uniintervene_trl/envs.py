@@ -12,6 +12,7 @@ The state vector is ``"observation"`` (``GymEnv`` renames the Gymnasium ``"state
 
 from __future__ import annotations
 
+import importlib
 import os
 from collections.abc import Callable, Sequence
 
@@ -39,7 +40,7 @@ from ._keys import EXECUTED_ACTION_KEY, INTERVENER_KEY, PIXEL_KEYS, POLICY_ACTIO
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # also set by the package __init__, before any MuJoCo import
 
-__all__ = ["INFO_KEYS", "PIXEL_KEYS", "InfoReader", "info_spec", "make_gym_env", "make_env"]
+__all__ = ["INFO_KEYS", "PIXEL_KEYS", "InfoReader", "info_spec", "make_gym_env", "make_env", "task_instruction"]
 
 #: keys of the Gymnasium info read into the tensordict
 INFO_KEYS: tuple[str, ...] = (
@@ -51,6 +52,20 @@ INFO_KEYS: tuple[str, ...] = (
     "sim_error",
     "unsafe",
 )
+
+
+def task_instruction(task: str) -> str:
+    """The language instruction of a task (its env class's ``instruction``).
+
+    Examples:
+        >>> task_instruction("Reach")
+        'move the gripper to the target point'
+    """
+    import gymnasium as gym
+    import ur7e_envs
+
+    mod, cls = gym.spec(ur7e_envs.env_id(task)).entry_point.split(":")
+    return getattr(importlib.import_module(mod), cls).instruction
 
 
 def info_spec(action_dim: int = 7) -> Composite:

@@ -9,19 +9,22 @@ import numpy as np
 import pytest
 import torch
 
+from uniintervene_trl.collectors import (
+    PerturbationConfig,
+    RolloutConfig,
+    collect_rollouts,
+    sample_plan,
+)
 from uniintervene_trl.data import (
     HUMAN,
     PERTURBATIONS,
     EpisodeLog,
-    PerturbationConfig,
-    RolloutConfig,
     RolloutDataset,
     SplitConfig,
     assign_splits,
-    collect_rollouts,
     load_episodes,
 )
-from uniintervene_trl.data.rollouts import _toy_episodes, sample_plan
+from uniintervene_trl.data.rollouts import _toy_episodes
 
 MIXED = RolloutConfig(modes={"clean": 0.5, "persistent": 0.5},
                       perturbation=PerturbationConfig(kinds={"stall": 0.5, "jam": 0.5}))

@@ -13,7 +13,8 @@ import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 from torchrl.collectors import Collector  # noqa: E402
 
-from uniintervene_trl.data import HUMAN, collect_demos, load_episodes, tag_transitions  # noqa: E402
+from uniintervene_trl.collectors import collect_demos  # noqa: E402
+from uniintervene_trl.data import HUMAN, load_episodes, tag_transitions  # noqa: E402
 from uniintervene_trl.envs import make_env  # noqa: E402
 from uniintervene_trl.metrics import intervention_rate  # noqa: E402
 from uniintervene_trl.objectives import SACConfig  # noqa: E402

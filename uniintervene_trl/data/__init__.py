@@ -1,9 +1,16 @@
-"""Replay buffers, demonstrations and episode logs."""
+"""Datasets and buffers: episode logs, replay buffers, the rollout dataset, demo loading, labels and targets.
+
+Nothing here collects episodes or runs a policy: that is :mod:`uniintervene_trl.collectors`
+(``collect_demos``, ``collect_rollouts``, ``ExpertPolicy``, ``PerturbedExpertPolicy``,
+``PerturbationConfig``, ``RolloutConfig``), whose names stay importable from here for older
+code (resolved on first access, so importing ``data`` does not import the collectors).
+"""
 
 from __future__ import annotations
 
+from .._utils import moved_names
 from .agreement import LabelAgreement, label_agreement, stagnation_ground_truth
-from .demos import ExpertPolicy, collect_demos, load_demo_dataset, task_instruction
+from .demos import load_demo_dataset
 from .episodes import (
     EPISODE_KEYS,
     EpisodeLog,
@@ -23,13 +30,9 @@ from .replay import AGENT, HUMAN, POLICY, InterventionReplayBuffer, tag_transiti
 from .rollouts import (
     PERTURBATION_KEY,
     PERTURBATIONS,
-    PerturbationConfig,
-    PerturbedExpertPolicy,
-    RolloutConfig,
     RolloutDataset,
     SplitConfig,
     assign_splits,
-    collect_rollouts,
 )
 from .targets import (
     minmax_normalize,
@@ -43,18 +46,15 @@ __all__ = [
     "AGENT",
     "EPISODE_KEYS",
     "EpisodeLog",
-    "ExpertPolicy",
     "HUMAN",
     "InterventionReplayBuffer",
     "POLICY",
-    "collect_demos",
     "load_demo_dataset",
     "load_episodes",
     "nstep_transitions",
     "upgrade_episode_log",
     "select_transition_keys",
     "tag_transitions",
-    "task_instruction",
     "LabelAgreement",
     "MiningConfig",
     "MiningRule",
@@ -70,11 +70,18 @@ __all__ = [
     "value_history",
     "PERTURBATIONS",
     "PERTURBATION_KEY",
-    "PerturbationConfig",
-    "PerturbedExpertPolicy",
-    "RolloutConfig",
     "RolloutDataset",
     "SplitConfig",
     "assign_splits",
-    "collect_rollouts",
 ]
+
+# moved to uniintervene_trl.collectors / uniintervene_trl.envs (data must not import them)
+__getattr__ = moved_names(__name__, {
+    "ExpertPolicy": "uniintervene_trl.collectors.policies",
+    "PerturbationConfig": "uniintervene_trl.collectors.policies",
+    "PerturbedExpertPolicy": "uniintervene_trl.collectors.policies",
+    "RolloutConfig": "uniintervene_trl.collectors.rollouts",
+    "collect_demos": "uniintervene_trl.collectors.demos",
+    "collect_rollouts": "uniintervene_trl.collectors.rollouts",
+    "task_instruction": "uniintervene_trl.envs",
+})

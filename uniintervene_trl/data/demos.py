@@ -1,113 +1,29 @@
-"""Demonstrations: the scripted expert's successful episodes, stored like online data.
+"""Demonstrations as a dataset: :func:`load_demo_dataset` reads a demo episode log as one flat TensorDict.
 
-The paper uses 20 teleoperated demonstrations per task; here the scripted expert plays the
-teleoperator. Demo transitions have the same keys as online transitions
-(:mod:`uniintervene_trl.data.episodes` schema) with ``intervener = 2`` (human), and are
-written as an episode log (``<out_dir>/episodes/...``), so :func:`load_demo_dataset` and
-:func:`~uniintervene_trl.data.episodes.load_episodes` both read them.
+Recording them (:func:`~uniintervene_trl.collectors.demos.collect_demos`, with
+:class:`~uniintervene_trl.collectors.policies.ExpertPolicy`) lives in
+:mod:`uniintervene_trl.collectors`; :func:`~uniintervene_trl.envs.task_instruction` in
+:mod:`uniintervene_trl.envs`. Those names stay importable from here for older code.
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Sequence
 
-import gymnasium as gym
 import torch
 from tensordict import NestedKey, TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
-from .._keys import DEMO_SEED_BASE, INTERVENER_KEY
-from .episodes import EpisodeLog, load_episodes
-from .replay import HUMAN, tag_transitions
+from .._utils import moved_names
+from .episodes import load_episodes
 
-__all__ = ["ExpertPolicy", "collect_demos", "load_demo_dataset", "task_instruction"]
+__all__ = ["load_demo_dataset"]
 
-
-def task_instruction(task: str) -> str:
-    """The instruction string of a task."""
-    import ur7e_envs
-
-    mod, cls = gym.spec(ur7e_envs.env_id(task)).entry_point.split(":")
-    return getattr(importlib.import_module(mod), cls).instruction
-
-
-class ExpertPolicy(TensorDictModuleBase):
-    """A TorchRL policy that queries the scripted expert of an unbatched ``make_env`` env.
-
-    Args:
-        env: a ``TransformedEnv`` built by :func:`~uniintervene_trl.envs.make_env` with
-            ``num_envs=1``.
-    """
-
-    in_keys: list = []
-    out_keys: list = ["action"]
-
-    def __init__(self, env):
-        super().__init__()
-        base = env.base_env if hasattr(env, "base_env") else env
-        self._task_env = base._env.unwrapped
-        if not hasattr(self._task_env, "expert_action"):
-            raise TypeError("ExpertPolicy needs a UR7e task env (with expert_action())")
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        a = torch.as_tensor(self._task_env.expert_action(), dtype=torch.float32)
-        return tensordict.set("action", a)
-
-
-def collect_demos(
-    task: str,
-    num_demos: int = 20,
-    out_dir: str | None = None,
-    *,
-    obs_mode: str = "state",
-    image_size: int = 128,
-    seed: int = DEMO_SEED_BASE,
-    max_attempts: int | None = None,
-    obs_keys: Sequence[NestedKey] = ("observation",),
-) -> list[TensorDictBase]:
-    """Record ``num_demos`` successful expert episodes (failed attempts are skipped).
-
-    Args:
-        task: task name.
-        num_demos: number of successful demos.
-        out_dir: write them as an episode log here (``None``: only return them).
-        obs_mode: observation mode.
-        image_size: camera resolution.
-        seed: reset seed of the first attempt (attempt ``i`` uses ``seed + i``; default
-            :data:`~uniintervene_trl._keys.DEMO_SEED_BASE`, disjoint from the evaluation seeds
-            ``EVAL_SEED_BASE + i`` and from the training seeds, which are hashed).
-        max_attempts: give up after this many attempts (default ``3 * num_demos``).
-        obs_keys: observation keys to store.
-    """
-    from ..envs import make_env
-
-    env = make_env(task, obs_mode, image_size=image_size)
-    policy = ExpertPolicy(env)
-    log = EpisodeLog(out_dir, obs_keys) if out_dir else None
-    demos: list[TensorDictBase] = []
-    attempts = max_attempts or 3 * num_demos
-    try:
-        for i in range(attempts):
-            if len(demos) >= num_demos:
-                break
-            env.set_seed(seed + i)
-            with torch.no_grad():
-                td = env.rollout(10_000, policy, break_when_any_done=True)
-            if not bool(td["next", "success"].any()):
-                continue
-            td = tag_transitions(td)
-            td.set(INTERVENER_KEY, torch.full_like(td[INTERVENER_KEY], HUMAN))
-            if log is not None:
-                log.append(td, {"episode": len(demos), "seed": seed + i, "task": task, "obs_mode": obs_mode,
-                                "instruction": task_instruction(task), "success": True, "demo": True,
-                                "human_steps": int(td.shape[0]), "agent_steps": 0})
-            demos.append(td)
-    finally:
-        env.close()
-    if len(demos) < num_demos:
-        raise RuntimeError(f"only {len(demos)} of {num_demos} demos succeeded in {attempts} attempts")
-    return demos
+# moved (this module must not import them: data sits below collectors and envs)
+__getattr__ = moved_names(__name__, {
+    "ExpertPolicy": "uniintervene_trl.collectors.policies",
+    "collect_demos": "uniintervene_trl.collectors.demos",
+    "task_instruction": "uniintervene_trl.envs",
+})
 
 
 def load_demo_dataset(path: str, obs_keys: Sequence[NestedKey] = ("observation",)) -> TensorDictBase:

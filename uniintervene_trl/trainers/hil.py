@@ -629,7 +629,7 @@ def _next_multiple(x: int, every: int) -> int:
 
 
 def _instruction(task: str) -> str:
-    from ..data.demos import task_instruction
+    from ..envs import task_instruction
 
     return task_instruction(task)
 

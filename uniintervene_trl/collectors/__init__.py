@@ -1,0 +1,42 @@
+"""Policies that drive the scripted expert, and the episode collection built on them (demos, perturbed rollouts).
+
+Layering: ``collectors`` builds on :mod:`uniintervene_trl.envs`, :mod:`uniintervene_trl.data`
+(episode logs, tagging) and :mod:`uniintervene_trl.modules`; ``data`` never imports it.
+
+* :mod:`~uniintervene_trl.collectors.policies`: :class:`ExpertPolicy`,
+  :class:`PerturbedExpertPolicy` and its :class:`PerturbationConfig`;
+* :mod:`~uniintervene_trl.collectors.demos`: :func:`collect_demos` (successful expert
+  episodes, tagged as human);
+* :mod:`~uniintervene_trl.collectors.rollouts`: :func:`collect_rollouts` (the perturbed
+  expert's successes and failures for the value critic), :class:`RolloutConfig`,
+  :func:`sample_plan`.
+"""
+
+from __future__ import annotations
+
+from ..data.rollouts import PERTURBATION_KEY, PERTURBATIONS
+from .demos import collect_demos
+from .policies import (
+    ExpertPolicy,
+    JamStyle,
+    PerturbationConfig,
+    PerturbationKind,
+    PerturbedExpertPolicy,
+)
+from .rollouts import EPISODE_MODES, EpisodeMode, RolloutConfig, collect_rollouts, sample_plan
+
+__all__ = [
+    "EPISODE_MODES",
+    "EpisodeMode",
+    "ExpertPolicy",
+    "JamStyle",
+    "PERTURBATIONS",
+    "PERTURBATION_KEY",
+    "PerturbationConfig",
+    "PerturbationKind",
+    "PerturbedExpertPolicy",
+    "RolloutConfig",
+    "collect_demos",
+    "collect_rollouts",
+    "sample_plan",
+]
