@@ -80,7 +80,9 @@ def main() -> None:
     p.add_argument("--epochs", type=int, default=30, help="paper: 30")
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--lr", type=float, default=1e-4, help="paper head LR")
-    p.add_argument("--max-len", type=int, default=32)
+    p.add_argument("--max-len", type=int, default=32, help="token positions per chunk, EOS included")
+    p.add_argument("--vocab-size", type=int, default=1024, help="FAST BPE vocabulary (paper default 1024)")
+    p.add_argument("--dropout", type=float, default=0.0, help="dropout of the policy's Transformer layers")
     p.add_argument("--states", type=int, default=60, help="held-out failure states for the recovery rate")
     p.add_argument("--chunks", type=int, default=2)
     p.add_argument("--min-rise", type=float, default=0.2)
@@ -103,7 +105,7 @@ def main() -> None:
     instruction = InstructionEmbedding(INSTRUCTION_DIM)([instruction_text])[0]
 
     # 1. FAST on the train split's chunks, reported on the test split's
-    fast_cfg = FASTConfig(max_len=args.max_len)
+    fast_cfg = FASTConfig(max_len=args.max_len, vocab_size=args.vocab_size)
     train_chunks, test_chunks = _chunks(ds, "train", fast_cfg.horizon), _chunks(ds, "test", fast_cfg.horizon)
     tok = FASTTokenizer(fast_cfg).fit(train_chunks, meta={"task": args.task})
     tok.save(os.path.join(args.out, "tokenizer"))
@@ -122,7 +124,8 @@ def main() -> None:
     for name, goal in (("goal", True), ("no_goal", False)):
         cfg = RecoveryPolicyConfig(obs_dim=obs_dim, goal_obs_dim=obs_dim if goal else 0,
                                    goal_state_dim=seg_train["recovery_goal", "state"].shape[-1] if goal else 0,
-                                   instruction_dim=INSTRUCTION_DIM, vocab_size=vocab, max_len=args.max_len, goal=goal)
+                                   instruction_dim=INSTRUCTION_DIM, vocab_size=vocab, max_len=args.max_len, goal=goal,
+                                   dropout=args.dropout)
         policy, history = train_recovery_policy(seg_train, seg_val if seg_val.shape[0] else None, cfg,
                                                 epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                                                 seed=args.seed)

@@ -18,7 +18,8 @@ import numpy as np
 
 from .metrics import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
 
-__all__ = ["METHOD_ORDER", "aggregate_records", "format_table1_runs", "format_seed_table", "settings_note"]
+__all__ = ["METHOD_ORDER", "PAPER_RETRIEVAL", "aggregate_records", "format_table1_runs", "format_seed_table",
+           "settings_note", "format_recovery_tables"]
 
 #: the row order of Table 1 (other methods follow in name order)
 METHOD_ORDER = tuple(PAPER_TABLE1)
@@ -161,3 +162,56 @@ def format_seed_table(runs: Sequence[Mapping], method: str = "hil_serl", tasks: 
                  "IR by thirds: human steps / all steps in the first, middle and last third of the training "
                  "episodes. " + settings_note(rows))
     return "\n".join(lines)
+
+
+#: paper table "Retrieval audit": queries, mean top-1 cosine, lift (Insertion pools RAM and Tube)
+PAPER_RETRIEVAL: dict[str, tuple[int, float, float]] = {
+    "PickEggplant": (5580, 0.992, 0.563),
+    "TubeInsertion": (14950, 0.992, 0.452),
+    "RAMInsertion": (14950, 0.992, 0.452),
+    "WipeWhiteboard": (5529, 0.993, 0.365),
+    "FoldTowel": (2360, 0.957, 0.339),
+}
+
+
+def _f(x, fmt: str = ".3f") -> str:
+    return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else format(x, fmt)
+
+
+def format_recovery_tables(records: Sequence[Mapping]) -> str:
+    """The recovery tables of ``docs/results/recovery.json``: memory, retrieval audit, FAST / pi_rec, recovery rate.
+
+    Examples:
+        >>> print(format_recovery_tables([{"task": "PickEggplant", "candidates": 10, "items": 5, "bins": 10,
+        ...     "quota": 12, "span": 8, "delta": 0.4}]).splitlines()[2])
+        | PickEggplant | 10 / 11,879 | 5 / 120 | 10 x 12 | 8 | 0.40 |
+    """
+    from .recovery.memory import PAPER_MEMORY
+
+    recs = sorted(records, key=lambda r: TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99)
+    out = ["| Task | candidates (ours / paper) | items (ours / paper) | bins x quota | L | delta |",
+           "|---|---|---|---|---|---|"]
+    for r in recs:
+        pm = PAPER_MEMORY.get(r["task"], {})
+        out.append(f"| {r['task']} | {r.get('candidates', 0):,} / {pm.get('candidates', 0):,} | "
+                   f"{r.get('items', 0)} / {pm.get('items', '–')} | {r.get('bins', '–')} x {r.get('quota', '–')} | "
+                   f"{r.get('span', '–')} | {_f(r.get('delta'), '.2f')} |")
+    out += ["", "| Task | queries (all steps) | top-1 | lift | trigger-label queries | top-1 | lift | "
+                "centered top-1 / lift | paper queries / top-1 / lift |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in recs:
+        c = r.get("centered", {})
+        pq = PAPER_RETRIEVAL.get(r["task"])
+        paper = f"{pq[0]:,} / {pq[1]:.3f} / {pq[2]:.3f}" if pq else "–"
+        out.append(f"| {r['task']} | {r.get('queries', 0):,} | {_f(r.get('top1'))} | {_f(r.get('lift'))} | "
+                   f"{r.get('trigger_queries', 0):,} | {_f(r.get('trigger_top1'))} | {_f(r.get('trigger_lift'))} | "
+                   f"{_f(c.get('top1'))} / {_f(c.get('lift'))} | {paper} |")
+    out += ["", "| Task | FAST RMSE (norm.) | tokens / chunk | pi_rec token acc. | greedy chunk RMSE (raw) | "
+                "valid decodes | recovery rate | zero | logged | w/o goal | expert (privileged) | states |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in recs:
+        b = r.get("baselines", {})
+        out.append(f"| {r['task']} | {_f(r.get('tokenizer_rmse'), '.4f')} | {_f(r.get('tokens_per_chunk'), '.1f')} | "
+                   f"{_f(r.get('token_accuracy'))} | {_f(r.get('chunk_rmse_raw'))} | {_f(r.get('valid_rate'), '.2f')} | "
+                   f"**{_f(r.get('recovery_rate'), '.2f')}** | {_f(b.get('zero'), '.2f')} | {_f(b.get('logged'), '.2f')} | "
+                   f"{_f(b.get('no_goal'), '.2f')} | {_f(r.get('expert_rate'), '.2f')} | {r.get('recovery_states', '–')} |")
+    return "\n".join(out)
