@@ -34,7 +34,7 @@ from tensordict import TensorDict  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 
 from uniintervene_trl.data import HUMAN, POLICY, load_episodes  # noqa: E402
-from uniintervene_trl.trainers.hil import load_learner  # noqa: E402
+from uniintervene_trl.trainers.checkpoints import load_learner  # noqa: E402
 
 
 def _tool_axes(obs: torch.Tensor) -> torch.Tensor:

@@ -40,7 +40,8 @@ from ._keys import EXECUTED_ACTION_KEY, INTERVENER_KEY, PIXEL_KEYS, POLICY_ACTIO
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # also set by the package __init__, before any MuJoCo import
 
-__all__ = ["INFO_KEYS", "PIXEL_KEYS", "InfoReader", "info_spec", "make_gym_env", "make_env", "task_instruction"]
+__all__ = ["INFO_KEYS", "PIXEL_KEYS", "InfoReader", "info_spec", "make_gym_env", "make_env", "task_instruction",
+           "active_action_dims"]
 
 #: keys of the Gymnasium info read into the tensordict
 INFO_KEYS: tuple[str, ...] = (
@@ -66,6 +67,19 @@ def task_instruction(task: str) -> str:
 
     mod, cls = gym.spec(ur7e_envs.env_id(task)).entry_point.split(":")
     return getattr(importlib.import_module(mod), cls).instruction
+
+
+def active_action_dims(task: str, env_kwargs: dict | None = None) -> tuple[int, ...]:
+    """The action dimensions a task uses (its pose limits and gripper use, see
+    :attr:`ur7e_envs.base.UR7eTaskEnv.active_action_dims`); SAC's default target entropy is
+    ``-len(...) / 2``."""
+    import ur7e_envs
+
+    env = ur7e_envs.make(task, **(env_kwargs or {}))
+    try:
+        return tuple(getattr(env.unwrapped, "active_action_dims", range(env.action_space.shape[-1])))
+    finally:
+        env.close()
 
 
 def info_spec(action_dim: int = 7) -> Composite:

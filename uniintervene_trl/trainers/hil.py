@@ -33,196 +33,41 @@ from __future__ import annotations
 
 import functools
 import json
-import logging
 import os
 import random
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
 
-from .._keys import EVAL_SEED_BASE, obs_keys
+from .._keys import obs_keys
 from .._utils import atomic_dir
 from ..data.episodes import EpisodeLog, select_transition_keys
 from ..data.nstep import nstep_transitions
 from ..data.replay import AGENT, HUMAN, InterventionReplayBuffer, tag_transitions
-from ..envs import make_env
+from ..envs import active_action_dims, make_env, task_instruction
 from ..modules.sac import make_sac_modules
-from ..objectives.sac import SACConfig, SACLearner
+from ..objectives.sac import SACLearner
+from .checkpoints import (
+    CheckpointError,
+    get_rng_state,
+    load_actor,
+    load_learner,
+    read_checkpoint,
+    set_rng_state,
+)
+from .config import METHODS, HILConfig, MethodSpec, register_method
+from .evaluation import evaluate_policy
 
+# the configuration, the method registry, evaluation and checkpoint loading live in
+# config.py, evaluation.py and checkpoints.py; their names stay importable from here
 __all__ = ["HILConfig", "MethodSpec", "METHODS", "register_method", "HILTrainer", "evaluate_policy",
            "CheckpointError", "load_actor", "load_learner", "active_action_dims"]
-
-logger = logging.getLogger(__name__)
-
-
-@dataclass
-class MethodSpec:
-    """How a training method configures the env and the buffer.
-
-    Args:
-        operator: whether the simulated human takes over.
-        route_to_demo: interveners whose transitions also go to the demo buffer.
-        transforms: ``(trainer) -> list of extra env transforms`` (e.g. agentic intervention).
-    """
-
-    operator: bool = True
-    route_to_demo: tuple[int, ...] = (HUMAN,)
-    transforms: Callable[[Any], list] | None = None
-
-
-METHODS: dict[str, MethodSpec] = {
-    "hil_serl": MethodSpec(operator=True, route_to_demo=(HUMAN,)),
-    "rlpd": MethodSpec(operator=False, route_to_demo=()),
-}
-
-
-def register_method(name: str, spec: MethodSpec) -> None:
-    """Add a training method (later issues: FA-RL, UniIntervene and their ablations)."""
-    METHODS[name] = spec
-
-
-@dataclass
-class HILConfig:
-    """Configuration of a HIL training run.
-
-    Args:
-        task: task name.
-        method: key of :data:`METHODS`.
-        obs_mode: observation mode.
-        seed: run seed.
-        total_steps: env steps of training.
-        training_starts: env steps before the first update (HIL-SERL: 100).
-        utd: learner steps per env step.
-        buffer_capacity: capacity of each replay buffer.
-        demo_fraction: share of each batch from the demo buffer (HIL-SERL 0.5).
-        obs_scaling: ``"none"`` (raw observations, HIL-SERL) or ``"demos"``: a fixed
-            ``(x - mean) / max(std, obs_scale_floor)`` of the demo states in front of the actor
-            and critic heads (state mode; saved with the networks).
-        obs_scale_floor: the smallest scale of ``obs_scaling="demos"`` (dims constant in the
-            demos would otherwise blow up).
-        human_to_online: human-takeover steps go to the online buffer as well as the demo
-            buffer (HIL-SERL, ``train_rlpd.py``); ``False``: the demo buffer only, so online
-            batches hold the policy's own steps.
-        storage: ``"memory"`` or ``"disk"`` replay storage.
-        demo_path: folder of demonstrations (``recipes/collect_demos.py``), or ``None``.
-        eval_every: env steps between evaluations (0: only at the end).
-        eval_episodes: episodes per evaluation.
-        checkpoint_every: env steps between checkpoints (0: only at the end).
-        log_every_episode: write per-episode scalars to the logger.
-        logger: ``"csv"``, ``"tensorboard"`` or ``"wandb"``.
-        image_size: camera resolution (pixel modes).
-        hidden: widths of the actor/critic heads.
-        sac: SAC hyper-parameters.
-        operator: ``OperatorConfig`` field overrides (dict).
-        env_kwargs: task constructor arguments for training and evaluation envs (e.g.
-            ``{"allow_release": False}`` for RAMInsertion: HIL-SERL's ``GripperCloseEnv``).
-        num_threads: torch threads (1 is fastest for these small networks).
-        progress_bar: show a tqdm bar.
-        num_workers: collector processes. 1: a :class:`~torchrl.collectors.Collector` in
-            this process, one episode per round (exactly resumable); more: a
-            :class:`~torchrl.collectors.MultiSyncCollector` with one env per worker.
-        worker_frames: env steps of each worker per round (``num_workers > 1``); the actor's
-            weights reach the workers between rounds.
-    """
-
-    task: str = "PickEggplant"
-    method: str = "hil_serl"
-    obs_mode: str = "state"
-    seed: int = 0
-    total_steps: int = 30_000
-    training_starts: int = 100
-    utd: float = 1.0
-    buffer_capacity: int = 200_000
-    demo_fraction: float = 0.5
-    human_to_online: bool = True
-    obs_scaling: Literal["none", "demos"] = "none"
-    obs_scale_floor: float = 0.05
-    storage: str = "memory"
-    demo_path: str | None = None
-    eval_every: int = 0
-    eval_episodes: int = 20
-    checkpoint_every: int = 5_000
-    log_every_episode: bool = True
-    logger: str = "csv"
-    image_size: int = 128
-    hidden: tuple[int, ...] = (256, 256)
-    sac: SACConfig = field(default_factory=SACConfig)
-    operator: dict = field(default_factory=dict)
-    env_kwargs: dict = field(default_factory=dict)
-    num_threads: int = 1
-    progress_bar: bool = True
-    num_workers: int = 1
-    worker_frames: int = 50
-
-    def __post_init__(self):
-        if self.num_workers < 1:
-            raise ValueError(f"HILConfig.num_workers must be >= 1, got {self.num_workers}")
-        if self.obs_scaling not in ("none", "demos"):
-            raise ValueError(f"HILConfig.obs_scaling must be 'none' or 'demos', got {self.obs_scaling!r}")
-        if self.obs_scaling == "demos" and not self.demo_path:
-            raise ValueError("HILConfig.obs_scaling='demos' needs demo_path")
-        if self.obs_scale_floor <= 0:
-            raise ValueError(f"HILConfig.obs_scale_floor must be > 0, got {self.obs_scale_floor}")
-        if self.worker_frames < 1:
-            raise ValueError(f"HILConfig.worker_frames must be >= 1, got {self.worker_frames}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> HILConfig:
-        d = dict(d)
-        d["sac"] = SACConfig(**d.get("sac", {}))
-        d["hidden"] = tuple(d.get("hidden", (256, 256)))
-        return cls(**d)
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint is missing, incomplete or corrupt."""
-
-
-def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 20, seed_offset: int = EVAL_SEED_BASE,
-                    image_size: int = 128, deterministic: bool = True, env_kwargs: dict | None = None
-                    ) -> dict[str, float]:
-    """Success rate of a policy over ``episodes`` held-out seeds, without any takeover.
-
-    Seeds ``seed_offset + i`` (default :data:`~uniintervene_trl._keys.EVAL_SEED_BASE`) are never
-    used for training (training seeds are hashed from the run seed and episode index). The actor acts deterministically (its mode) by default.
-
-    Returns:
-        ``success_rate``, ``mean_length``, ``episodes``, and the privileged task progress of the
-        failed episodes (``failed_max_progress``: mean of each episode's best progress;
-        ``failed_final_progress``: mean progress at the last step; ``None`` if none failed), which
-        tells a near miss from a policy that never starts the task.
-    """
-    env = make_env(task, obs_mode, image_size=image_size, operator=False, **(env_kwargs or {}))
-    successes, lengths, best, final = [], [], [], []
-    exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
-    try:
-        for i in range(episodes):
-            env.set_seed(seed_offset + i)
-            with torch.no_grad(), set_exploration_type(exploration):
-                td = env.rollout(10_000, actor, break_when_any_done=True)
-            successes.append(bool(td["next", "success"].any()))
-            lengths.append(td.shape[-1])
-            progress = td["next", "progress"].reshape(-1)
-            if not successes[-1]:
-                best.append(float(progress.max()))
-                final.append(float(progress[-1]))
-    finally:
-        env.close()
-    return {"success_rate": float(np.mean(successes)), "mean_length": float(np.mean(lengths)),
-            "episodes": episodes,
-            "failed_max_progress": float(np.mean(best)) if best else None,
-            "failed_final_progress": float(np.mean(final)) if final else None}
 
 
 class HILTrainer:
@@ -235,6 +80,7 @@ class HILTrainer:
 
     Examples:
         >>> import tempfile
+        >>> from uniintervene_trl.objectives.sac import SACConfig
         >>> cfg = HILConfig(task="Reach", total_steps=60, training_starts=20, checkpoint_every=0,
         ...                 progress_bar=False, hidden=(32, 32), sac=SACConfig(batch_size=16))
         >>> trainer = HILTrainer(cfg, tempfile.mkdtemp())
@@ -326,7 +172,7 @@ class HILTrainer:
     @property
     def collector(self) -> Collector | MultiSyncCollector:
         if self._collector is None:
-            rng = _get_rng()
+            rng = get_rng_state()
             n = self.config.num_workers
             if n == 1:
                 self._collector = Collector(self._train_env_fn(self.next_episode_index)(), self.actor, frames_per_batch=1, total_frames=-1,
@@ -340,7 +186,7 @@ class HILTrainer:
                 self._worker_episode = [first + w for w in range(n)]
                 self.next_episode_index = first + n
             self._iter = iter(self._collector)
-            self._set_rng(self._pending_rng if self._pending_rng is not None else rng)
+            set_rng_state(self._pending_rng if self._pending_rng is not None else rng)
             self._pending_rng = None
         return self._collector
 
@@ -397,7 +243,7 @@ class HILTrainer:
         self.human_steps += human
         self.agent_steps += agent
         meta = {"episode": self.episodes, "task": self.config.task, "obs_mode": self.config.obs_mode,
-                "instruction": _instruction(self.config.task), "success": success, "return": ret,
+                "instruction": task_instruction(self.config.task), "success": success, "return": ret,
                 "human_steps": human, "agent_steps": agent, "env_step": self.env_steps,
                 "episode_index": index, "seed": _episode_seed(self.config.seed, index)}
         self.episode_log.append(episode, meta)
@@ -506,7 +352,7 @@ class HILTrainer:
                          "next_episode_index": self.next_episode_index},
             "history": json.dumps(self.history),
             "evals": json.dumps(self.evals),
-            "rng": _get_rng(),
+            "rng": get_rng_state(),
         }
 
     def save_checkpoint(self) -> str:
@@ -521,13 +367,7 @@ class HILTrainer:
         return self.ckpt_dir
 
     def _read_checkpoint(self) -> dict:
-        path = os.path.join(self.ckpt_dir, "state.pt")
-        if not os.path.isfile(os.path.join(self.ckpt_dir, "COMPLETE")) or not os.path.isfile(path):
-            raise CheckpointError(f"no complete checkpoint in {self.ckpt_dir!r}; nothing to resume")
-        try:
-            return torch.load(path, weights_only=True)
-        except Exception as e:  # noqa: BLE001 - any unpickling failure means a corrupt file
-            raise CheckpointError(f"checkpoint {path!r} is corrupt or unreadable: {e}") from e
+        return read_checkpoint(self.ckpt_dir, "; nothing to resume")
 
     def _restore(self, state: dict) -> None:
         self.learner.load_state_dict(state["learner"])
@@ -544,94 +384,11 @@ class HILTrainer:
         self.buffer.loads(os.path.join(self.ckpt_dir, "buffer"))
         self.episode_log.truncate(self.episodes)
 
-    @staticmethod
-    def _set_rng(rng: dict) -> None:
-        torch.set_rng_state(rng["torch"])
-        np_state = rng["numpy"]
-        np.random.set_state(("MT19937", np_state["key"].numpy().astype(np.uint32), int(np_state["pos"]),
-                             int(np_state["has_gauss"]), float(np_state["cached_gaussian"])))
-        random.setstate(_py_state_from(rng["python"]))
-
-
-def load_actor(run_dir: str):
-    """The actor of a run's latest checkpoint, without touching the run folder.
-
-    Raises:
-        CheckpointError: missing, incomplete or corrupt checkpoint (files are left as they are).
-    """
-    learner, cfg = load_learner(run_dir)
-    return learner.actor, cfg
-
-
-def load_learner(run_dir: str) -> tuple[SACLearner, HILConfig]:
-    """The SAC learner (actor, critics, temperature) of a run's latest checkpoint, read-only.
-
-    Raises:
-        CheckpointError: missing, incomplete or corrupt checkpoint (files are left as they are).
-    """
-    cfg_path = os.path.join(run_dir, "config.json")
-    if not os.path.isfile(cfg_path):
-        raise CheckpointError(f"{run_dir!r} is not a run folder (no config.json)")
-    with open(cfg_path) as f:
-        cfg = HILConfig.from_dict(json.load(f))
-    ckpt = os.path.join(run_dir, "checkpoints", "latest")
-    path = os.path.join(ckpt, "state.pt")
-    if not os.path.isfile(os.path.join(ckpt, "COMPLETE")) or not os.path.isfile(path):
-        raise CheckpointError(f"no complete checkpoint in {ckpt!r}")
-    try:
-        state = torch.load(path, weights_only=True)
-    except Exception as e:  # noqa: BLE001
-        raise CheckpointError(f"checkpoint {path!r} is corrupt or unreadable: {e}") from e
-    probe = make_env(cfg.task, cfg.obs_mode, image_size=cfg.image_size)
-    spec, dim = probe.action_spec, probe.observation_spec["observation"].shape[-1]
-    probe.close()
-    scaling = (torch.zeros(dim), torch.ones(dim)) if cfg.obs_scaling != "none" else None  # values: the checkpoint's
-    actor, critic = make_sac_modules(spec, dim, cfg.obs_mode, hidden=cfg.hidden, image_size=cfg.image_size,
-                                     obs_scaling=scaling)
-    sac = SACConfig(**{**asdict(cfg.sac), "compile": False})  # inference only: no compile
-    learner = SACLearner(actor, critic, sac, active_action_dim=len(active_action_dims(cfg.task, cfg.env_kwargs)))
-    learner.load_state_dict(state["learner"])
-    return learner, cfg
-
-
-def active_action_dims(task: str, env_kwargs: dict | None = None) -> tuple[int, ...]:
-    """The action dimensions a task uses (its pose limits and gripper use, see
-    :attr:`ur7e_envs.base.UR7eTaskEnv.active_action_dims`); SAC's default target entropy is
-    ``-len(...) / 2``."""
-    import ur7e_envs
-
-    env = ur7e_envs.make(task, **(env_kwargs or {}))
-    try:
-        return tuple(getattr(env.unwrapped, "active_action_dims", range(env.action_space.shape[-1])))
-    finally:
-        env.close()
-
-
-def _py_state_from(s: str):
-    v = json.loads(s)
-    return (v[0], tuple(v[1]), v[2])
-
-
-def _get_rng() -> dict:
-    _, key, pos, has_gauss, cached = np.random.get_state()
-    return {
-        "torch": torch.get_rng_state(),
-        "numpy": {"key": torch.from_numpy(key.astype(np.int64)), "pos": pos, "has_gauss": has_gauss,
-                  "cached_gaussian": cached},
-        "python": json.dumps(random.getstate()),
-    }
-
 
 def _next_multiple(x: int, every: int) -> int:
     if not every:
         return 1 << 62
     return (x // every + 1) * every
-
-
-def _instruction(task: str) -> str:
-    from ..envs import task_instruction
-
-    return task_instruction(task)
 
 
 def _episode_seed(run_seed: int, episode: int) -> int:

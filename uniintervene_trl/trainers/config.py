@@ -1,0 +1,134 @@
+"""Configuration of a HIL training run (:class:`HILConfig`) and the registry of training methods (:data:`METHODS`)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+from ..data.replay import HUMAN
+from ..objectives.sac import SACConfig
+
+__all__ = ["HILConfig", "METHODS", "MethodSpec", "register_method"]
+
+
+@dataclass
+class MethodSpec:
+    """How a training method configures the env and the buffer.
+
+    Args:
+        operator: whether the simulated human takes over.
+        route_to_demo: interveners whose transitions also go to the demo buffer.
+        transforms: ``(trainer) -> list of extra env transforms`` (e.g. agentic intervention).
+    """
+
+    operator: bool = True
+    route_to_demo: tuple[int, ...] = (HUMAN,)
+    transforms: Callable[[Any], list] | None = None
+
+
+METHODS: dict[str, MethodSpec] = {
+    "hil_serl": MethodSpec(operator=True, route_to_demo=(HUMAN,)),
+    "rlpd": MethodSpec(operator=False, route_to_demo=()),
+}
+
+
+def register_method(name: str, spec: MethodSpec) -> None:
+    """Add a training method (later issues: FA-RL, UniIntervene and their ablations)."""
+    METHODS[name] = spec
+
+
+@dataclass
+class HILConfig:
+    """Configuration of a HIL training run.
+
+    Args:
+        task: task name.
+        method: key of :data:`METHODS`.
+        obs_mode: observation mode.
+        seed: run seed.
+        total_steps: env steps of training.
+        training_starts: env steps before the first update (HIL-SERL: 100).
+        utd: learner steps per env step.
+        buffer_capacity: capacity of each replay buffer.
+        demo_fraction: share of each batch from the demo buffer (HIL-SERL 0.5).
+        obs_scaling: ``"none"`` (raw observations, HIL-SERL) or ``"demos"``: a fixed
+            ``(x - mean) / max(std, obs_scale_floor)`` of the demo states in front of the actor
+            and critic heads (state mode; saved with the networks).
+        obs_scale_floor: the smallest scale of ``obs_scaling="demos"`` (dims constant in the
+            demos would otherwise blow up).
+        human_to_online: human-takeover steps go to the online buffer as well as the demo
+            buffer (HIL-SERL, ``train_rlpd.py``); ``False``: the demo buffer only, so online
+            batches hold the policy's own steps.
+        storage: ``"memory"`` or ``"disk"`` replay storage.
+        demo_path: folder of demonstrations (``recipes/collect_demos.py``), or ``None``.
+        eval_every: env steps between evaluations (0: only at the end).
+        eval_episodes: episodes per evaluation.
+        checkpoint_every: env steps between checkpoints (0: only at the end).
+        log_every_episode: write per-episode scalars to the logger.
+        logger: ``"csv"``, ``"tensorboard"`` or ``"wandb"``.
+        image_size: camera resolution (pixel modes).
+        hidden: widths of the actor/critic heads.
+        sac: SAC hyper-parameters.
+        operator: ``OperatorConfig`` field overrides (dict).
+        env_kwargs: task constructor arguments for training and evaluation envs (e.g.
+            ``{"allow_release": False}`` for RAMInsertion: HIL-SERL's ``GripperCloseEnv``).
+        num_threads: torch threads (1 is fastest for these small networks).
+        progress_bar: show a tqdm bar.
+        num_workers: collector processes. 1: a :class:`~torchrl.collectors.Collector` in
+            this process, one episode per round (exactly resumable); more: a
+            :class:`~torchrl.collectors.MultiSyncCollector` with one env per worker.
+        worker_frames: env steps of each worker per round (``num_workers > 1``); the actor's
+            weights reach the workers between rounds.
+    """
+
+    task: str = "PickEggplant"
+    method: str = "hil_serl"
+    obs_mode: str = "state"
+    seed: int = 0
+    total_steps: int = 30_000
+    training_starts: int = 100
+    utd: float = 1.0
+    buffer_capacity: int = 200_000
+    demo_fraction: float = 0.5
+    human_to_online: bool = True
+    obs_scaling: Literal["none", "demos"] = "none"
+    obs_scale_floor: float = 0.05
+    storage: str = "memory"
+    demo_path: str | None = None
+    eval_every: int = 0
+    eval_episodes: int = 20
+    checkpoint_every: int = 5_000
+    log_every_episode: bool = True
+    logger: str = "csv"
+    image_size: int = 128
+    hidden: tuple[int, ...] = (256, 256)
+    sac: SACConfig = field(default_factory=SACConfig)
+    operator: dict = field(default_factory=dict)
+    env_kwargs: dict = field(default_factory=dict)
+    num_threads: int = 1
+    progress_bar: bool = True
+    num_workers: int = 1
+    worker_frames: int = 50
+
+    def __post_init__(self):
+        if self.num_workers < 1:
+            raise ValueError(f"HILConfig.num_workers must be >= 1, got {self.num_workers}")
+        if self.obs_scaling not in ("none", "demos"):
+            raise ValueError(f"HILConfig.obs_scaling must be 'none' or 'demos', got {self.obs_scaling!r}")
+        if self.obs_scaling == "demos" and not self.demo_path:
+            raise ValueError("HILConfig.obs_scaling='demos' needs demo_path")
+        if self.obs_scale_floor <= 0:
+            raise ValueError(f"HILConfig.obs_scale_floor must be > 0, got {self.obs_scale_floor}")
+        if self.worker_frames < 1:
+            raise ValueError(f"HILConfig.worker_frames must be >= 1, got {self.worker_frames}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> HILConfig:
+        d = dict(d)
+        d["sac"] = SACConfig(**d.get("sac", {}))
+        d["hidden"] = tuple(d.get("hidden", (256, 256)))
+        return cls(**d)
