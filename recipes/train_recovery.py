@@ -119,6 +119,9 @@ def main() -> None:
                                           tok, vocab, args.max_len, instruction)
     seg_val, trunc_val = _with_tokens(TensorDict.load_memmap(os.path.join(args.memory, "segments_val")),
                                       tok, vocab, args.max_len, instruction)
+    if seg_train.shape[0] == 0:
+        raise SystemExit(f"{args.memory} holds no candidate segments of the train split: nothing to train on "
+                         "(rebuild the memory with more rollouts or a smaller --delta, and say so)")
     obs_dim = seg_train["observation"].shape[-1]
     policies, evals, histories = {}, {}, {}
     for name, goal in (("goal", True), ("no_goal", False)):

@@ -1,0 +1,54 @@
+"""Smoke run of the recovery chain: rollouts -> value -> memory -> FAST + pi_rec -> sim recovery rate."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+
+
+def _run(*args, cwd, check=True):
+    env = dict(os.environ, MUJOCO_GL="egl", OMP_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", args[0]), *args[1:]], cwd=cwd, env=env,
+                         capture_output=True, text=True, timeout=900)
+    if check:
+        assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-4000:]
+    return out
+
+
+def test_memory_and_recovery_chain(tmp_path):
+    from uniintervene_trl.results import RECOVERY_FIELDS, load_recovery_results
+
+    cwd = str(tmp_path)
+    results = os.path.join(cwd, "recovery.json")  # never the repo's docs/results
+    _run("collect_rollouts.py", "--task", "Reach", "--episodes", "16", "--out", "rollouts/Reach", cwd=cwd)
+    _run("train_value.py", "--rollouts", "rollouts/Reach", "--out", "value/Reach", "--max-epochs", "2", cwd=cwd)
+    out = _run("build_memory.py", "--task", "Reach", "--rollouts", "rollouts/Reach", "--value", "value/Reach/value",
+               "--out", "memory/Reach", "--delta", "0.1", "--start-min", "0", "--goal-min", "0",
+               "--results", results, cwd=cwd).stdout
+    assert "candidates" in out
+    with open(os.path.join(cwd, "memory", "Reach", "audit.json")) as f:
+        audit = json.load(f)
+    assert audit["candidates"] > 0 and audit["overrides"]["delta"] == 0.1
+    assert 0 < audit["memory"]["items"] <= 120 and audit["memory"]["audit_train"]["all"]["queries"] > 0
+    for name in ("memory", "memory_centered", "segments_train", "segments_val"):
+        assert os.path.isdir(os.path.join(cwd, "memory", "Reach", name)), name
+    # a memory that does not fit: another task -> a clear error from the recovery recipe
+    bad = _run("train_recovery.py", "--task", "PickEggplant", "--memory", "memory/Reach", "--out", "rec/x",
+               cwd=cwd, check=False)
+    assert bad.returncode != 0 and "holds the memory of Reach" in bad.stderr
+    out = _run("train_recovery.py", "--task", "Reach", "--memory", "memory/Reach", "--out", "recovery/Reach",
+               "--epochs", "2", "--states", "4", "--results", results, cwd=cwd).stdout
+    assert "recovery" in out
+    with open(os.path.join(cwd, "recovery", "Reach", "report.json")) as f:
+        report = json.load(f)
+    assert set(report["recovery"]) == {"recovery", "no_goal", "zero", "logged", "expert"}
+    assert report["fast"]["valid_rate"] == 1.0 and report["fast"]["tokens_per_chunk"] > 0
+    for name in ("tokenizer", "policy_goal", "policy_no_goal"):
+        assert os.path.isdir(os.path.join(cwd, "recovery", "Reach", name)), name
+    [rec] = load_recovery_results(results)
+    assert rec["task"] == "Reach" and set(RECOVERY_FIELDS) <= set(rec)
+    assert set(rec["baselines"]) == {"zero", "logged", "no_goal"}
