@@ -58,3 +58,25 @@ def test_legacy_intervention_artifact_loss_bit_identical():
     assert extra["chosen_score"] == "trigger" and net.config.instruction_dim == 4
     _, batch = _batches()
     _exact(InterventionLoss(make_intervention_module(net))(batch), REF["intervention/default"])
+
+
+def test_legacy_gradients_bit_identical():
+    ref = json.loads((ART / "reference_grads.json").read_text())
+    pv_batch, iv_batch = _batches()
+    net, _ = load_proxy_value(ART / "proxy_value_v1")
+    net.train()
+    ProxyValueLoss(net)(pv_batch)["loss"].backward()
+    inet, _ = load_intervention(ART / "intervention_v1")
+    inet.train()
+    InterventionLoss(make_intervention_module(inet))(iv_batch)["loss"].backward()
+    for name, model in (("proxy_value/default", net), ("intervention/default", inet)):
+        got = {n: [float(p.grad.sum()).hex(), float(p.grad.pow(2).sum()).hex()]
+               for n, p in model.named_parameters() if p.grad is not None}
+        assert got == ref[name], name
+
+
+def test_legacy_artifacts_keep_their_state_dict_names():
+    for folder, load in (("proxy_value_v1", load_proxy_value), ("intervention_v1", load_intervention)):
+        stored = torch.load(ART / folder / "weights.pt", weights_only=True)
+        net, _ = load(ART / folder)
+        assert list(net.state_dict()) == list(stored), folder

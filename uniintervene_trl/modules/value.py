@@ -242,13 +242,15 @@ class _ValueAndHeads(nn.Module):
         return torch.minimum(v1, v2), torch.cat([v1, v2], -1)
 
 
-def make_proxy_value_module(net: ProxyValue, in_keys: Sequence[NestedKey] = ("observation",),
+def make_proxy_value_module(net: ProxyValue, in_keys: Sequence[NestedKey] | None = None,
                             out_key: NestedKey = "value", heads_key: NestedKey = "value_heads") -> TensorDictModule:
     """Wrap a :class:`ProxyValue` as a TensorDictModule writing ``V = min(V1, V2)`` and both heads.
 
     Args:
         net: the value network.
-        in_keys: observation keys in the network's input order (see :func:`value_in_keys`).
+        in_keys: observation keys in the network's input order (default :func:`value_in_keys`
+            of ``net.hparams``: ``observation``, the cameras first in pixel modes, the
+            instruction embedding last if the net takes one).
         out_key: where ``V`` (``[..., 1]``) is written.
         heads_key: where ``(V1, V2)`` (``[..., 2]``) is written.
 
@@ -259,6 +261,8 @@ def make_proxy_value_module(net: ProxyValue, in_keys: Sequence[NestedKey] = ("ob
         >>> td["value"].shape, td["value_heads"].shape
         (torch.Size([3, 1]), torch.Size([3, 2]))
     """
+    if in_keys is None:
+        in_keys = value_in_keys(net.hparams["obs_mode"], instruction=net.hparams["instruction_dim"] > 0)
     return TensorDictModule(_ValueAndHeads(net), in_keys=list(in_keys), out_keys=[out_key, heads_key])
 
 

@@ -34,9 +34,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
+from torchrl.objectives import LossModule
 
+from .._keys import INTERVENER_KEY, OBSERVATION_KEY
+from ..data import PERTURBATION_KEY
 from ..data.labels import (
     DEFAULT_MIN_RANGE,
     MiningConfig,
@@ -48,6 +51,7 @@ from ..data.labels import (
 )
 from ..metrics import auroc, binary_scores, choose_online_score, q_loss, trigger_timing
 from ..modules.intervention import INTERVENTION_OUT_KEYS, InterventionNet, make_intervention_module
+from ..modules.value import ProxyValue, make_proxy_value_module
 from .losses import binary_focal_loss
 
 __all__ = [
@@ -126,18 +130,24 @@ class InterventionLossConfig:
     focal_gamma: float = 2.0
 
 
-class InterventionLoss(nn.Module):
-    """The summed intervention loss over a batch of prepared steps.
+class InterventionLoss(LossModule):
+    """The summed intervention loss over a batch of prepared steps (a TorchRL ``LossModule``).
 
-    Runs the module on the batch and returns a TensorDict with ``loss`` and each term
-    (``loss_future``, ``loss_q``, ``loss_value``, ``loss_risk``, ``loss_trigger``; the
-    terms of heads an ablation removed are absent).
+    Runs the intervention TensorDict module on (a shallow copy of) the batch and returns a
+    TensorDict with each weighted term (``loss_future``, ``loss_q``, ``loss_value``,
+    ``loss_risk``, ``loss_trigger``; the terms of heads an ablation removed are absent) and
+    their sum ``loss``.
+
+    The keys it reads (the module's outputs and the targets of
+    :func:`prepare_intervention_data`) are configurable with :meth:`set_keys` (see
+    :class:`_AcceptedKeys`); a module built with other output keys needs the matching
+    ``set_keys`` (:meth:`module_out_keys` gives the ``out_keys`` argument of
+    :func:`~uniintervene_trl.modules.intervention.make_intervention_module` for the
+    configured keys).
 
     Args:
-        module: the intervention TensorDictModule (:func:`make_intervention_module`).
+        intervention_network: the intervention TensorDictModule (:func:`make_intervention_module`).
         config: the weights (:class:`InterventionLossConfig`).
-        out_keys: the module's output keys by role (default :data:`INTERVENTION_OUT_KEYS`).
-        target_keys: the target keys by role (default :data:`INTERVENTION_TARGET_KEYS`).
 
     Examples:
         >>> from uniintervene_trl.modules.intervention import InterventionConfig
@@ -146,38 +156,156 @@ class InterventionLoss(nn.Module):
         ...     "value_history": torch.rand(5, 9), "target_latent": torch.randn(5, 8), "q_target": torch.rand(5, 1),
         ...     "value_target": torch.rand(5, 1), "tvr_risk": torch.randn(5, 1),
         ...     "trigger_label": torch.ones(5, 1)}, [5])
-        >>> out = InterventionLoss(make_intervention_module(net))(td)
+        >>> loss = InterventionLoss(make_intervention_module(net))
+        >>> out = loss(td)
         >>> sorted(k for k in out.keys() if k.startswith("loss"))
         ['loss', 'loss_future', 'loss_q', 'loss_risk', 'loss_trigger', 'loss_value']
+        >>> loss.set_keys(trigger_label="mined_label")
+        >>> "mined_label" in loss.in_keys
+        True
     """
 
-    def __init__(self, module: TensorDictModule, config: InterventionLossConfig | None = None,
-                 out_keys: Mapping[str, NestedKey] | None = None,
-                 target_keys: Mapping[str, NestedKey] | None = None):
-        super().__init__()
-        self.module = module
-        self.config = config or InterventionLossConfig()
-        self.out_keys = {**INTERVENTION_OUT_KEYS, **(out_keys or {})}
-        self.target_keys = {**INTERVENTION_TARGET_KEYS, **(target_keys or {})}
+    @dataclass
+    class _AcceptedKeys:
+        """Maintains default values for all configurable tensordict keys.
 
-    def forward(self, batch: TensorDictBase) -> TensorDict:
-        return self.loss_terms(self.module(batch.clone(False)))
+        This class defines which tensordict keys can be set using
+        ``.set_keys(key_name=key_value)`` and their default values.
+
+        Attributes:
+            future (NestedKey): the predicted future latent ``z_hat_{t+1}`` (module output).
+                Defaults to ``"future_latent"``.
+            q_heads (NestedKey): the twin Q heads ``(q1, q2)`` (module output). Defaults to ``"q_heads"``.
+            value_aux (NestedKey): the auxiliary current-value head (module output). Defaults to
+                ``"value_aux"``.
+            risk (NestedKey): the raw risk ``R_hat`` (module output). Defaults to ``"risk"``.
+            trigger_logit (NestedKey): the trigger logit (module output). Defaults to ``"trigger_logit"``.
+            trigger_score (NestedKey): the trigger probability (module output). Defaults to
+                ``"trigger_score"``.
+            score (NestedKey): the online score ``s_int`` (module output). Defaults to
+                ``"intervention_score"``.
+            target_latent (NestedKey): the frozen target encoder on ``o_{t+1}``. Defaults to
+                ``"target_latent"``.
+            q_target (NestedKey): ``q*_t = V(o_{t+1})``. Defaults to ``"q_target"``.
+            value_target (NestedKey): ``V(o_t)``. Defaults to ``"value_target"``.
+            risk_target (NestedKey): ``R_t`` of Eq. (5). Defaults to ``"tvr_risk"``.
+            trigger_label (NestedKey): the mined trigger label. Defaults to ``"trigger_label"``.
+        """
+
+        future: NestedKey = INTERVENTION_OUT_KEYS["future"]
+        q_heads: NestedKey = INTERVENTION_OUT_KEYS["q_heads"]
+        value_aux: NestedKey = INTERVENTION_OUT_KEYS["value_aux"]
+        risk: NestedKey = INTERVENTION_OUT_KEYS["risk"]
+        trigger_logit: NestedKey = INTERVENTION_OUT_KEYS["trigger_logit"]
+        trigger_score: NestedKey = INTERVENTION_OUT_KEYS["trigger_score"]
+        score: NestedKey = INTERVENTION_OUT_KEYS["score"]
+        target_latent: NestedKey = INTERVENTION_TARGET_KEYS["latent"]
+        q_target: NestedKey = INTERVENTION_TARGET_KEYS["q"]
+        value_target: NestedKey = INTERVENTION_TARGET_KEYS["value"]
+        risk_target: NestedKey = INTERVENTION_TARGET_KEYS["risk"]
+        trigger_label: NestedKey = INTERVENTION_TARGET_KEYS["label"]
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    #: module output roles (:data:`INTERVENTION_OUT_KEYS`) that are tensor keys of the loss
+    _OUTPUT_ROLES = ("future", "q_heads", "value_aux", "risk", "trigger_logit", "trigger_score", "score")
+
+    def __init__(self, intervention_network: TensorDictModuleBase, config: InterventionLossConfig | None = None):
+        super().__init__()
+        self.intervention_network = intervention_network
+        self.config = config or InterventionLossConfig()
+        self._in_keys: list[NestedKey] | None = None
+        self._out_keys: list[str] | None = None
+
+    @classmethod
+    def from_net(cls, net: InterventionNet, config: InterventionLossConfig | None = None, *,
+                 keys: Mapping[str, NestedKey] | None = None,
+                 in_keys: Sequence[NestedKey] | None = None) -> InterventionLoss:
+        """The loss over :func:`make_intervention_module` of ``net``, with the module's outputs
+        written where the loss reads them.
+
+        Args:
+            net: the network.
+            config: the weights.
+            keys: :meth:`set_keys` arguments (module outputs and targets).
+            in_keys: the module's inputs (default
+                :func:`~uniintervene_trl.modules.intervention.default_in_keys`).
+
+        Examples:
+            >>> from uniintervene_trl.modules.intervention import InterventionConfig
+            >>> net = InterventionNet(InterventionConfig(state_dim=2, hidden=(8,), latent_dim=4, head_hidden=4))
+            >>> loss = InterventionLoss.from_net(net, keys={"score": ("critic", "score")})
+            >>> ("critic", "score") in loss.module.out_keys
+            True
+        """
+        loss = cls(make_intervention_module(net, in_keys), config)
+        if keys:
+            loss.set_keys(**keys)
+            loss.intervention_network = make_intervention_module(net, in_keys, loss.module_out_keys())
+        return loss
+
+    @property
+    def module(self) -> TensorDictModuleBase:
+        """The intervention TensorDict module (alias of :attr:`intervention_network`)."""
+        return self.intervention_network
+
+    def module_out_keys(self) -> dict[str, NestedKey]:
+        """The module's output keys by role under the configured keys (``out_keys`` of
+        :func:`~uniintervene_trl.modules.intervention.make_intervention_module`)."""
+        return {**INTERVENTION_OUT_KEYS, **{r: getattr(self.tensor_keys, r) for r in self._OUTPUT_ROLES}}
+
+    def _forward_value_estimator_keys(self, **kwargs: Any) -> None:
+        # no value estimator: only the keys read change
+        self._in_keys = None
+
+    def _set_in_keys(self) -> None:
+        tk = self.tensor_keys
+        targets = [tk.target_latent, tk.q_target, tk.value_target, tk.risk_target, tk.trigger_label]
+        self._in_keys = list(dict.fromkeys([*getattr(self.intervention_network, "in_keys", []), *targets]))
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The keys a batch needs: the module's inputs and the targets."""
+        if self._in_keys is None:
+            self._set_in_keys()
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values: list[NestedKey]) -> None:
+        self._in_keys = values
+
+    @property
+    def out_keys(self) -> list[str]:
+        """The entries :meth:`forward` may return (the ablated heads' terms are left out)."""
+        if self._out_keys is None:
+            self._out_keys = ["loss", "loss_future", "loss_q", "loss_value", "loss_risk", "loss_trigger"]
+        return self._out_keys
+
+    @out_keys.setter
+    def out_keys(self, values: list[str]) -> None:
+        self._out_keys = values
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Run the module on a shallow copy of ``tensordict`` and return :meth:`loss_terms`."""
+        return self.loss_terms(self.intervention_network(tensordict.clone(False)))
 
     def loss_terms(self, td: TensorDictBase) -> TensorDict:
         """The loss of a batch the module has already run on (its outputs and the targets)."""
-        c, ok, tk = self.config, self.out_keys, self.target_keys
+        c, tk = self.config, self.tensor_keys
         terms: dict[str, torch.Tensor] = {}
-        keys = set(td.keys(True, True))
-        if ok["future"] in keys:
-            terms["loss_future"] = c.future_weight * normalized_mse(td[ok["future"]], td[tk["latent"]]).mean()
-        if ok["q_heads"] in keys:
-            qs = td[ok["q_heads"]]
-            target = td[tk["q"]].expand_as(qs)
+        keys = td.keys(True, True)
+        if tk.future in keys:
+            terms["loss_future"] = c.future_weight * normalized_mse(td[tk.future], td[tk.target_latent]).mean()
+        if tk.q_heads in keys:
+            qs = td[tk.q_heads]
+            target = td[tk.q_target].expand_as(qs)
             terms["loss_q"] = c.q_weight * F.smooth_l1_loss(qs, target, beta=c.beta, reduction="none").sum(-1).mean()
-            terms["loss_value"] = c.value_weight * F.smooth_l1_loss(td[ok["value_aux"]], td[tk["value"]], beta=c.beta)
-        terms["loss_risk"] = c.risk_weight * F.smooth_l1_loss(td[ok["risk"]], c.risk_scale * td[tk["risk"]], beta=c.beta)
+            terms["loss_value"] = c.value_weight * F.smooth_l1_loss(td[tk.value_aux], td[tk.value_target], beta=c.beta)
+        terms["loss_risk"] = c.risk_weight * F.smooth_l1_loss(td[tk.risk], c.risk_scale * td[tk.risk_target],
+                                                              beta=c.beta)
         terms["loss_trigger"] = c.trigger_weight * binary_focal_loss(
-            td[ok["trigger_logit"]], td[tk["label"]], alpha=c.focal_alpha, gamma=c.focal_gamma)
+            td[tk.trigger_logit], td[tk.trigger_label], alpha=c.focal_alpha, gamma=c.focal_gamma)
         out = TensorDict(terms, [])
         out["loss"] = sum(terms.values())
         return out
@@ -225,6 +353,26 @@ class TargetConfig:
 _CARRY = ("intervener", "perturbation", "episode_id", "t", "T", "success", "nttg", "task_id")
 
 
+def _value_fn(value_net: nn.Module | Callable[..., torch.Tensor],
+              obs_keys: Sequence[NestedKey]) -> Callable[..., torch.Tensor]:
+    """``(*obs) -> V`` of a proxy value, through its TensorDict module when it has one."""
+    if isinstance(value_net, ProxyValue):
+        module: TensorDictModuleBase = make_proxy_value_module(value_net, obs_keys)
+    elif isinstance(value_net, TensorDictModuleBase):
+        module = value_net
+    else:
+        return value_net.value if hasattr(value_net, "value") else value_net
+    value_key = module.out_keys[0]
+
+    def fn(*obs: torch.Tensor) -> torch.Tensor:
+        td = TensorDict({}, obs[0].shape[:1])
+        for k, x in zip(obs_keys, obs):
+            td.set(k, x)
+        return module(td).get(value_key)
+
+    return fn
+
+
 def _batched(fn: Callable[..., torch.Tensor], inputs: Sequence[torch.Tensor], batch_size: int) -> torch.Tensor:
     n = inputs[0].shape[0]
     return torch.cat([fn(*(x[i:i + batch_size].float() for x in inputs)) for i in range(0, n, batch_size)], 0)
@@ -253,9 +401,11 @@ def prepare_intervention_data(
         episodes: ``[T]`` episode TensorDicts (the :class:`~uniintervene_trl.data.RolloutDataset`
             schema).
         value_net: the frozen proxy value: a :class:`~uniintervene_trl.modules.value.ProxyValue`
-            (its ``value`` method is used) or any callable ``(*obs) -> [N, 1]``.
+            (run as its TensorDict module, :func:`~uniintervene_trl.modules.value.make_proxy_value_module`,
+            over ``obs_keys``), such a TensorDict module itself (its first output is ``V``), or
+            any callable ``(*obs) -> [N, 1]``.
         target_encoder: the frozen future target encoder ``(*obs) -> [N, D]``; default
-            ``value_net.encoder``.
+            the proxy value's ``encoder``.
         obs_keys: the observation keys both frozen networks read, in order (e.g.
             :func:`~uniintervene_trl.modules.value.value_in_keys`); the next observation is
             read under ``"next"`` (a key missing there, like an instruction embedding, is
@@ -273,11 +423,12 @@ def prepare_intervention_data(
         (torch.Size([22]), torch.Size([22, 9]), torch.Size([22, 3]))
     """
     cfg = config or TargetConfig()
-    value_fn = value_net.value if hasattr(value_net, "value") else value_net
+    value_fn = _value_fn(value_net, obs_keys)
     if target_encoder is None:
-        if not hasattr(value_net, "encoder"):
+        inner = value_net.module.net if isinstance(value_net, TensorDictModuleBase) else value_net
+        if not hasattr(inner, "encoder"):
             raise ValueError("target_encoder is required when value_net has no .encoder")
-        target_encoder = value_net.encoder
+        target_encoder = inner.encoder
     was_training = [m.training for m in (value_net, target_encoder) if isinstance(m, nn.Module)]
     for m in (value_net, target_encoder):
         if isinstance(m, nn.Module):
@@ -395,6 +546,11 @@ class InterventionTrainConfig:
         return asdict(self)
 
 
+def _state_key(net: InterventionNet, in_keys: Sequence[NestedKey] | None) -> NestedKey:
+    """The state-vector key among the module's inputs (the last observation key)."""
+    return OBSERVATION_KEY if in_keys is None else list(in_keys)[net.num_obs_inputs - 1]
+
+
 @torch.no_grad()
 def _val_pass(loss_fn: InterventionLoss, data: TensorDictBase, batch_size: int,
               tau: float | None = None) -> dict[str, float]:
@@ -406,11 +562,12 @@ def _val_pass(loss_fn: InterventionLoss, data: TensorDictBase, batch_size: int,
         td = loss_fn.module(data[i:i + batch_size].clone(False))
         for k, v in loss_fn.loss_terms(td).items():
             sums[k] = sums.get(k, 0.0) + float(v) * td.shape[0]
-        scores.append(td[loss_fn.out_keys["score"]])
+        scores.append(td[loss_fn.tensor_keys.score])
     out = {k: v / n for k, v in sums.items()}
     if tau is not None:
         s = torch.cat(scores).reshape(-1).numpy()
-        out["f1"] = float(binary_scores(s, data["trigger_label"].reshape(-1).numpy() > 0.5, tau)["f1"])
+        labels = data[loss_fn.tensor_keys.trigger_label].reshape(-1).numpy() > 0.5
+        out["f1"] = float(binary_scores(s, labels, tau)["f1"])
     return out
 
 
@@ -422,6 +579,8 @@ def train_intervention(
     loss_config: InterventionLossConfig | None = None,
     *,
     fit_stats: bool = True,
+    keys: Mapping[str, NestedKey] | None = None,
+    in_keys: Sequence[NestedKey] | None = None,
 ) -> list[dict[str, float]]:
     """Train the intervention module on prepared steps with AdamW (in place).
 
@@ -433,6 +592,11 @@ def train_intervention(
         config: the optimization settings.
         loss_config: the loss weights.
         fit_stats: fit the observation standardization on ``train`` first.
+        keys: :meth:`InterventionLoss.set_keys` arguments (where the targets are read and the
+            module's outputs written).
+        in_keys: the module's inputs (default
+            :func:`~uniintervene_trl.modules.intervention.default_in_keys`; the state vector
+            is the last observation key).
 
     Returns:
         the history: one dict per epoch (``epoch``, ``train_loss``, ``val_*`` terms, ``time``).
@@ -450,9 +614,8 @@ def train_intervention(
     cfg = config or InterventionTrainConfig()
     torch.manual_seed(cfg.seed)
     if fit_stats:
-        fit_normalization(net, train)
-    module = make_intervention_module(net)
-    loss_fn = InterventionLoss(module, loss_config)
+        fit_normalization(net, train, _state_key(net, in_keys))
+    loss_fn = InterventionLoss.from_net(net, loss_config, keys=keys, in_keys=in_keys)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     g = torch.Generator().manual_seed(cfg.seed)
     n = train.shape[0]
@@ -507,7 +670,7 @@ def _true_stagnation(episode: TensorDictBase, window: int, min_rise: float) -> n
     keys = episode.keys()
     return stagnation_ground_truth(
         episode["progress"].reshape(-1).numpy(),
-        episode["intervener"].reshape(-1).numpy() if "intervener" in keys else None,
+        episode[INTERVENER_KEY].reshape(-1).numpy() if INTERVENER_KEY in keys else None,
         window, min_rise, done=episode["done"].reshape(-1).numpy() if "done" in keys else None)
 
 
@@ -552,6 +715,8 @@ def evaluate_intervention(
     stagnation_min_rise: float = 0.02,
     grace: int = 20,
     batch_size: int = 4096,
+    keys: Mapping[str, NestedKey] | None = None,
+    in_keys: Sequence[NestedKey] | None = None,
 ) -> dict[str, Any]:
     """Offline metrics of a trained module on prepared steps (Table 2's offline columns and more).
 
@@ -565,6 +730,20 @@ def evaluate_intervention(
     Q-loss (Eq. 4, ``nan`` without a Q head) and the loss terms. ``chosen_score`` is the
     score with the better F1 (:func:`~uniintervene_trl.metrics.choose_online_score`).
 
+    Args:
+        net: the trained network.
+        data: prepared steps (:func:`prepare_intervention_data`; episodes in order).
+        tau: the online threshold ``tau_int``.
+        loss_config: the loss weights of the reported terms (and the ``beta`` of the Q-loss).
+        stagnation_window: window of the true stagnation (without ``perturbation``).
+        stagnation_min_rise: minimal progress rise of the true stagnation.
+        grace: trigger-timing grace steps.
+        batch_size: inference batch.
+        keys: :meth:`InterventionLoss.set_keys` arguments: where the targets (labels, ``q*``)
+            are read and the module's outputs written.
+        in_keys: the module's inputs (default
+            :func:`~uniintervene_trl.modules.intervention.default_in_keys`).
+
     Examples:
         >>> from uniintervene_trl.data.rollouts import _toy_episodes
         >>> from uniintervene_trl.modules.intervention import InterventionConfig
@@ -574,31 +753,34 @@ def evaluate_intervention(
         >>> m = evaluate_intervention(net, data)
         >>> sorted(m["scores"]), m["chosen_score"] in ("risk", "trigger")
         (['risk', 'trigger'], True)
+        >>> renamed = data.clone(False).rename_key_("trigger_label", "label")
+        >>> r = evaluate_intervention(net, renamed, keys={"trigger_label": "label"})
+        >>> r["losses"] == m["losses"], r["scores"]["risk"]["f1"] == m["scores"]["risk"]["f1"]
+        (True, True)
     """
     net.eval()
-    module = make_intervention_module(net)
-    loss_fn = InterventionLoss(module, loss_config)
+    loss_fn = InterventionLoss.from_net(net, loss_config, keys=keys, in_keys=in_keys)
+    module, tk = loss_fn.module, loss_fn.tensor_keys
     n = data.shape[0]
     outs = [module(data[i:i + batch_size].clone(False)) for i in range(0, n, batch_size)]
     pred = torch.cat(outs, 0)
-    ok = INTERVENTION_OUT_KEYS
-    labels = data["trigger_label"].reshape(-1).numpy() > 0.5
-    beta = (loss_config or InterventionLossConfig()).beta
+    labels = data[tk.trigger_label].reshape(-1).numpy() > 0.5
+    beta = loss_fn.config.beta
     result: dict[str, Any] = {
         "steps": n, "positive_rate": float(labels.mean()) if n else float("nan"),
         "losses": {k: float(v) for k, v in loss_fn.loss_terms(pred).items()},
-        "q_loss": q_loss(pred[ok["q_heads"]].numpy(), data["q_target"].numpy(), beta)
-        if ok["q_heads"] in pred.keys() else float("nan"),
+        "q_loss": q_loss(pred[tk.q_heads].numpy(), data[tk.q_target].numpy(), beta)
+        if tk.q_heads in pred.keys(True, True) else float("nan"),
     }
-    candidates = {"risk": torch.sigmoid(pred[ok["risk"]]).reshape(-1).numpy(),
-                  "trigger": pred[ok["trigger_score"]].reshape(-1).numpy()}
+    candidates = {"risk": torch.sigmoid(pred[tk.risk]).reshape(-1).numpy(),
+                  "trigger": pred[tk.trigger_score].reshape(-1).numpy()}
     splits = _episode_slices(data)
     stalled, productive = [], []
     for idx in splits:
         sub = data[torch.as_tensor(idx)]
         truth = _true_stagnation(sub, stagnation_window, stagnation_min_rise)
-        if "perturbation" in sub.keys():
-            pert = sub["perturbation"].reshape(-1).numpy() != 0
+        if PERTURBATION_KEY in sub.keys():
+            pert = sub[PERTURBATION_KEY].reshape(-1).numpy() != 0
             stalled.append(pert)
             productive.append(~pert & ~truth)
         else:

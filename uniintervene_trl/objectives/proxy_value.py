@@ -2,11 +2,10 @@
 
 ``L = 1.0 L_TD + 0.3 L_label + 1.0 L_mono + 0.05 L_CQL`` (Appendix "Proxy Value Function",
 Eqs. vf_proxy, vf_td, vf_label, vf_mono, vf_cql), with a warm-up during which only the label
-regression and the monotonic hinge are active. :class:`ProxyValueLoss` is a plain
-``nn.Module`` in the spirit of a TorchRL ``LossModule`` (reads a TensorDict, returns a
-TensorDict whose ``loss_*`` entries sum to the objective); it is not a ``LossModule`` subclass
-because the optional target copy is a plain module and nothing here needs the functional
-parameter machinery.
+regression and the monotonic hinge are active. :class:`ProxyValueLoss` is a TorchRL
+``LossModule`` over the value's TensorDict module (reads a TensorDict, returns a TensorDict
+whose ``loss_*`` entries sum to the objective; keys configurable with ``set_keys``). The
+optional target copy is a plain module updated by the trainer (no functional parameters).
 
 Documented choices where the paper is silent:
 
@@ -40,9 +39,17 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
+from torchrl.objectives import LossModule
 
-from ..modules.value import INSTRUCTION_KEY, InstructionEmbedding, ProxyValue, value_in_keys
+from ..modules.value import (
+    INSTRUCTION_KEY,
+    InstructionEmbedding,
+    ProxyValue,
+    make_proxy_value_module,
+    value_in_keys,
+)
 
 if TYPE_CHECKING:
     from ..data.rollouts import RolloutDataset
@@ -104,24 +111,36 @@ class ProxyValueLossConfig:
     label_on_failures: bool = True
 
 
-class ProxyValueLoss(nn.Module):
-    """The proxy-value objective of Eq. (vf_proxy) on a TensorDict batch of transitions.
+class ProxyValueLoss(LossModule):
+    """The proxy-value objective of Eq. (vf_proxy) on a TensorDict batch of transitions (a TorchRL ``LossModule``).
 
-    Reads the value's ``in_keys`` at the root and under ``"next"`` (the instruction embedding,
-    if missing under ``"next"``, is taken from the root), ``("next", "reward")``,
-    ``("next", "terminated")``, ``nttg`` (the NTTG label ``v_t``), ``success`` (episode
-    outcome) and, for the CQL term, :data:`CANDIDATES_KEY` (batch ``[B, N]``, the same
-    in_keys). Returns a TensorDict with the weighted terms ``loss_td`` (Eq. vf_td, both
-    heads), ``loss_label`` (Eq. vf_label), ``loss_mono`` (Eq. vf_mono), ``loss_cql``
-    (Eq. vf_cql), their sum ``loss``, the unweighted ``term_*`` (detached, for logging) and
-    ``td_target`` / ``value`` means. With ``warmup=True`` the TD and CQL terms are zero.
+    The value is a TensorDict module (:func:`~uniintervene_trl.modules.value.make_proxy_value_module`)
+    that reads the observation keys and writes ``V = min(V1, V2)`` and the twin heads. The loss
+    runs it on the observations at the root, under ``"next"`` (the instruction embedding, if
+    missing there, is taken from the root) and, for the CQL term, under
+    :data:`CANDIDATES_KEY` (batch ``[B, N]``, the same observation keys; a missing
+    instruction embedding is broadcast from the root). It also reads ``("next", "reward")``,
+    ``("next", "terminated")`` (and ``("next", "done")`` with a ``failure_reward``), the NTTG
+    label ``nttg`` and the episode outcome ``success``. All of these names are configurable
+    with :meth:`set_keys` (see :class:`_AcceptedKeys`).
+
+    Returns a TensorDict with the weighted terms ``loss_td`` (Eq. vf_td, both heads),
+    ``loss_label`` (Eq. vf_label), ``loss_mono`` (Eq. vf_mono), ``loss_cql`` (Eq. vf_cql),
+    their sum ``loss`` (back-propagate this one, or the ``loss_*`` terms, not both), the
+    unweighted ``term_*`` (detached, for logging) and ``td_target`` / ``value`` means. With
+    ``warmup=True`` the TD and CQL terms are zero.
 
     Args:
-        net: the :class:`ProxyValue`.
+        value_network: the value: a :class:`~uniintervene_trl.modules.value.ProxyValue` (or
+            any module ``(*obs) -> (V1, V2)``), wrapped with ``make_proxy_value_module`` under
+            the configured ``value`` / ``value_heads`` keys, or a TensorDict module that reads
+            the observation keys and writes those two keys.
         config: weights and constants.
-        in_keys: the value's input keys (default :func:`value_in_keys` of the net).
-        target_net: optional target copy for the TD bootstrap (``None``: the online net under
-            ``no_grad``).
+        in_keys: the value's input keys when ``value_network`` is a plain module (default
+            :func:`~uniintervene_trl.modules.value.value_in_keys` of its ``hparams``, with the
+            configured ``instruction`` key).
+        target_net: optional target copy for the TD bootstrap, of the same kind as
+            ``value_network`` (``None``: the online value under ``no_grad``).
 
     Examples:
         >>> net = ProxyValue(3, hidden=(8,), latent_dim=4)
@@ -133,82 +152,207 @@ class ProxyValueLoss(nn.Module):
         >>> out = ProxyValueLoss(net)(td, warmup=True)
         >>> float(out["loss_td"]), float(out["loss_cql"])
         (0.0, 0.0)
+        >>> loss = ProxyValueLoss(make_proxy_value_module(net))  # the same loss over the TensorDict module
+        >>> loss.set_keys(label="progress_label")
+        >>> loss.in_keys[:4]
+        ['observation', ('next', 'observation'), 'progress_label', 'success']
+        >>> float(loss(td.rename_key_("nttg", "progress_label"), warmup=True)["loss"]) == float(out["loss"])
+        True
     """
 
-    def __init__(self, net: ProxyValue, config: ProxyValueLossConfig | None = None, *,
-                 in_keys: Sequence[NestedKey] | None = None, target_net: ProxyValue | None = None):
-        super().__init__()
-        self.net = net
-        self.config = config or ProxyValueLossConfig()
-        if in_keys is None:
-            hp = net.hparams
-            in_keys = value_in_keys(hp["obs_mode"], instruction=hp["instruction_dim"] > 0)
-        self.in_keys: list[NestedKey] = list(in_keys)
-        self.target_net = target_net
+    @dataclass
+    class _AcceptedKeys:
+        """Maintains default values for all configurable tensordict keys.
 
-    def _inputs(self, td: TensorDictBase, prefix: tuple = ()) -> list[torch.Tensor]:
-        out = []
-        for k in self.in_keys:
-            key = (*prefix, *((k,) if isinstance(k, str) else k))
-            if prefix and key not in td.keys(include_nested=True) and k == INSTRUCTION_KEY:
-                key = k
-            out.append(td.get(key))
+        This class defines which tensordict keys can be set using
+        ``.set_keys(key_name=key_value)`` and their default values.
+
+        Attributes:
+            value (NestedKey): where the value module writes ``V = min(V1, V2)``. Defaults to ``"value"``.
+            value_heads (NestedKey): where it writes ``(V1, V2)`` ``[..., 2]``. Defaults to ``"value_heads"``.
+            label (NestedKey): the NTTG progress label ``v_t``. Defaults to ``"nttg"``.
+            success (NestedKey): the episode outcome of each row. Defaults to ``"success"``.
+            reward (NestedKey): the sparse reward, read under ``"next"``. Defaults to ``"reward"``.
+            done (NestedKey): the episode end, read under ``"next"``. Defaults to ``"done"``.
+            terminated (NestedKey): the termination flag, read under ``"next"``. Defaults to ``"terminated"``.
+            candidates (NestedKey): the sub-TensorDict ``[B, N]`` of CQL candidate states.
+                Defaults to ``"cql_candidates"``.
+            instruction (NestedKey): the instruction embedding (taken from the root where the
+                next / candidate states lack it). Defaults to ``"instruction_embedding"``.
+        """
+
+        value: NestedKey = "value"
+        value_heads: NestedKey = "value_heads"
+        label: NestedKey = "nttg"
+        success: NestedKey = "success"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        candidates: NestedKey = CANDIDATES_KEY
+        instruction: NestedKey = INSTRUCTION_KEY
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+
+    def __init__(self, value_network: nn.Module, config: ProxyValueLossConfig | None = None, *,
+                 in_keys: Sequence[NestedKey] | None = None, target_net: nn.Module | None = None):
+        super().__init__()
+        self.config = config or ProxyValueLossConfig()
+        self._wrapped = not isinstance(value_network, TensorDictModuleBase)
+        self._value_keys = list(in_keys) if in_keys is not None else None
+        self._in_keys: list[NestedKey] | None = None
+        self._out_keys: list[str] | None = None
+        if self._wrapped:
+            self._wrap(value_network, target_net)
+        else:
+            self.value_network = value_network
+            self.target_value_network = target_net
+
+    def _wrap(self, net: nn.Module, target: nn.Module | None) -> None:
+        """Wrap plain value nets as TensorDict modules under the configured keys."""
+        tk = self.tensor_keys
+        if self._value_keys is not None:
+            keys = self._value_keys
+        else:
+            hp = net.hparams
+            keys = value_in_keys(hp["obs_mode"]) + ([tk.instruction] if hp["instruction_dim"] > 0 else [])
+        self.value_network = make_proxy_value_module(net, keys, tk.value, tk.value_heads)
+        self.target_value_network = (make_proxy_value_module(target, keys, tk.value, tk.value_heads)
+                                     if target is not None else None)
+
+    @property
+    def net(self) -> nn.Module:
+        """The value network inside the TensorDict module (e.g. the :class:`ProxyValue`)."""
+        return _unwrap(self.value_network)
+
+    @property
+    def target_net(self) -> nn.Module | None:
+        """The target value network, if any."""
+        return _unwrap(self.target_value_network) if self.target_value_network is not None else None
+
+    @property
+    def value_keys(self) -> list[NestedKey]:
+        """The observation keys the value reads, in order."""
+        return list(self.value_network.in_keys)
+
+    def _forward_value_estimator_keys(self, **kwargs: Any) -> None:
+        # no value estimator: the wrappers follow the keys, and the keys read change
+        if self._wrapped:
+            self._wrap(self.net, self.target_net)
+        self._in_keys = None
+
+    def _set_in_keys(self) -> None:
+        tk, obs = self.tensor_keys, self.value_keys
+        cand = [(*_as_tuple(tk.candidates), *_as_tuple(k)) for k in obs if k != tk.instruction]
+        keys = [*obs, *[("next", *_as_tuple(k)) for k in obs if k != tk.instruction], tk.label, tk.success,
+                ("next", *_as_tuple(tk.reward)), ("next", *_as_tuple(tk.terminated)), *cand]
+        if self.config.failure_reward is not None:
+            keys.append(("next", *_as_tuple(tk.done)))
+        self._in_keys = list(dict.fromkeys(k[0] if isinstance(k, tuple) and len(k) == 1 else k for k in keys))
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The keys a batch needs (the CQL candidates are optional)."""
+        if self._in_keys is None:
+            self._set_in_keys()
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values: list[NestedKey]) -> None:
+        self._in_keys = values
+
+    @property
+    def out_keys(self) -> list[str]:
+        """The entries :meth:`forward` returns."""
+        if self._out_keys is None:
+            self._out_keys = ["loss_td", "loss_label", "loss_mono", "loss_cql", "loss", "term_td", "term_label",
+                              "term_mono", "term_cql", "td_target", "value"]
+        return self._out_keys
+
+    @out_keys.setter
+    def out_keys(self, values: list[str]) -> None:
+        self._out_keys = values
+
+    def _inputs(self, td: TensorDictBase, source: TensorDictBase) -> TensorDict:
+        """The value's observation entries of ``source`` (a missing instruction embedding comes
+        from the root ``td``, broadcast over ``source``'s extra batch dims)."""
+        out = TensorDict({}, source.batch_size)
+        instruction = self.tensor_keys.instruction
+        for k in self.value_keys:
+            x = source.get(k, None) if k == instruction else source.get(k)
+            if x is None:
+                x = td.get(k)
+                if source.batch_dims > td.batch_dims:
+                    x = x.unsqueeze(td.batch_dims).expand(*source.batch_size, x.shape[-1])
+            out.set(k, x)
         return out
 
-    def td_target(self, td: TensorDictBase) -> torch.Tensor:
-        """``sg[r + gamma (1 - d) V(o_{t+1})]`` of Eq. (vf_td), ``[B, 1]``."""
-        net = self.target_net if self.target_net is not None else self.net
-        with torch.no_grad():
-            v_next = net.value(*self._inputs(td, ("next",)))
-            r = td.get(("next", "reward")).to(v_next.dtype).reshape(v_next.shape)
-            d = td.get(("next", "terminated")).to(v_next.dtype).reshape(v_next.shape)
-            if self.config.failure_reward is not None:
-                end = td.get(("next", "done")).reshape(v_next.shape).bool()
-                end = end & ~td.get("success").reshape(v_next.shape).bool()
-                r = torch.where(end, torch.full_like(r, self.config.failure_reward), r)
-                d = torch.where(end, torch.ones_like(d), d)
-            return r + self.config.gamma * (1.0 - d) * v_next
+    def _value(self, module: TensorDictModuleBase, inputs: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(V, heads)`` of the value module on prepared inputs."""
+        out = module(inputs)
+        return out.get(self.tensor_keys.value), out.get(self.tensor_keys.value_heads)
 
-    def cql_term(self, td: TensorDictBase, v: torch.Tensor) -> torch.Tensor:
+    def td_target(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """``sg[r + gamma (1 - d) V(o_{t+1})]`` of Eq. (vf_td), ``[B, 1]``."""
+        tk, cfg = self.tensor_keys, self.config
+        module = self.target_value_network if self.target_value_network is not None else self.value_network
+        with torch.no_grad():
+            v_next, _ = self._value(module, self._inputs(tensordict, tensordict.get("next")))
+            nxt = tensordict.get("next")
+            r = nxt.get(tk.reward).to(v_next.dtype).reshape(v_next.shape)
+            d = nxt.get(tk.terminated).to(v_next.dtype).reshape(v_next.shape)
+            if cfg.failure_reward is not None:
+                end = nxt.get(tk.done).reshape(v_next.shape).bool()
+                end = end & ~tensordict.get(tk.success).reshape(v_next.shape).bool()
+                r = torch.where(end, torch.full_like(r, cfg.failure_reward), r)
+                d = torch.where(end, torch.ones_like(d), d)
+            return r + cfg.gamma * (1.0 - d) * v_next
+
+    def cql_term(self, tensordict: TensorDictBase, v: torch.Tensor) -> torch.Tensor:
         """Eq. (vf_cql): ``E[logsumexp_{N(o_t)} V] - E[V(o_t)]`` given ``v = V(o_t)`` ``[B, 1]``."""
-        cand = td.get(CANDIDATES_KEY)
-        inputs = []
-        for k in self.in_keys:
-            if k == INSTRUCTION_KEY and k not in cand.keys():
-                x = td.get(k)
-                inputs.append(x.unsqueeze(1).expand(*cand.batch_size, x.shape[-1]))
-            else:
-                inputs.append(cand.get(k))
-        vc = self.net.value(*inputs).squeeze(-1)  # [B, N]
+        cand = tensordict.get(self.tensor_keys.candidates)
+        vc, _ = self._value(self.value_network, self._inputs(tensordict, cand))
+        vc = vc.squeeze(-1)  # [B, N]
         if self.config.cql_include_self:
             vc = torch.cat([v, vc], -1)
         return torch.logsumexp(vc, -1).mean() - v.mean()
 
-    def forward(self, td: TensorDictBase, *, warmup: bool = False) -> TensorDictBase:
-        cfg = self.config
-        v1, v2 = self.net(*self._inputs(td))
-        v = torch.minimum(v1, v2)
-        success = td.get("success").reshape(v.shape).bool()
-        label = td.get("nttg").to(v.dtype).reshape(v.shape)
+    def forward(self, tensordict: TensorDictBase, *, warmup: bool = False) -> TensorDictBase:
+        """The loss terms of a batch (see the class docstring)."""
+        cfg, tk = self.config, self.tensor_keys
+        v, heads = self._value(self.value_network, self._inputs(tensordict, tensordict))
+        v1, v2 = heads[..., :1], heads[..., 1:]
+        success = tensordict.get(tk.success).reshape(v.shape).bool()
+        label = tensordict.get(tk.label).to(v.dtype).reshape(v.shape)
         label_mask = torch.ones_like(success) if cfg.label_on_failures else success
         term_label = _masked_mean(F.smooth_l1_loss(v, label, beta=cfg.beta, reduction="none"), label_mask)
-        v_next_online = self.net.value(*self._inputs(td, ("next",)))
+        v_next_online, _ = self._value(self.value_network, self._inputs(tensordict, tensordict.get("next")))
         term_mono = _masked_mean(torch.relu(v - v_next_online), success)
         zero = v.new_zeros(())
         if warmup:
             term_td, term_cql, target = zero, zero, v.new_zeros(v.shape)
         else:
-            target = self.td_target(td)
+            target = self.td_target(tensordict)
             term_td = (F.smooth_l1_loss(v1, target, beta=cfg.beta)
                        + F.smooth_l1_loss(v2, target, beta=cfg.beta))
-            term_cql = self.cql_term(td, v) if cfg.cql_weight and CANDIDATES_KEY in td.keys() else zero
+            has_cand = tk.candidates in tensordict.keys(True)
+            term_cql = self.cql_term(tensordict, v) if cfg.cql_weight and has_cand else zero
         losses = {"loss_td": cfg.td_weight * term_td, "loss_label": cfg.label_weight * term_label,
                   "loss_mono": cfg.mono_weight * term_mono, "loss_cql": cfg.cql_weight * term_cql}
-        out = TensorDict({**losses, "loss": sum(losses.values()),
-                          "term_td": term_td.detach(), "term_label": term_label.detach(),
-                          "term_mono": term_mono.detach(), "term_cql": term_cql.detach(),
-                          "td_target": target.mean().detach(), "value": v.mean().detach()}, [])
-        return out
+        return TensorDict({**losses, "loss": sum(losses.values()),
+                           "term_td": term_td.detach(), "term_label": term_label.detach(),
+                           "term_mono": term_mono.detach(), "term_cql": term_cql.detach(),
+                           "td_target": target.mean().detach(), "value": v.mean().detach()}, [])
+
+
+def _as_tuple(key: NestedKey) -> tuple[str, ...]:
+    return (key,) if isinstance(key, str) else tuple(key)
+
+
+def _unwrap(module: nn.Module) -> nn.Module:
+    """The net inside a :func:`make_proxy_value_module` wrapper (else the TensorDict module's module)."""
+    inner = getattr(module, "module", module)
+    return getattr(inner, "net", inner)
 
 
 @dataclass
@@ -431,24 +575,42 @@ def episode_values(net: ProxyValue, dataset: RolloutDataset, split: str = "val",
                    in_keys: Sequence[NestedKey] | None = None) -> list[dict]:
     """Per episode of a split: ``success``, ``values`` ``V(o_t)``, ``heads`` ``[T, 2]``,
     ``next_values`` ``V(o_{t+1})`` and the true ``progress`` of ``o_{t+1}`` (numpy arrays).
+
+    The value runs as its TensorDict module (:func:`~uniintervene_trl.modules.value.make_proxy_value_module`).
+
+    Args:
+        net: the proxy value.
+        dataset: the rollouts.
+        split: which split's episodes.
+        in_keys: the value's observation keys (default: those of ``net.hparams``).
+
+    Examples:
+        >>> from uniintervene_trl.data.rollouts import RolloutDataset, SplitConfig, _toy_episodes
+        >>> ds = RolloutDataset.from_episodes(*_toy_episodes([5, 6], [True, False]), SplitConfig(fractions=(0, 1, 0)))
+        >>> eps = episode_values(ProxyValue(3, hidden=(8,), latent_dim=4), ds)
+        >>> len(eps), eps[0]["values"].shape, eps[0]["heads"].shape
+        (2, (5,), (5, 2))
     """
     hp = net.hparams
     instr = hp["instruction_dim"] > 0
-    in_keys = list(in_keys or value_in_keys(hp["obs_mode"], instruction=instr))
     embedding = InstructionEmbedding(hp["instruction_dim"]) if instr else None
+    module = make_proxy_value_module(net, in_keys or None)
+    keys = list(module.in_keys)
     net.eval()
     out = []
     for i in dataset.episode_ids(split):  # type: ignore[arg-type]
         ep = dataset._episodes[i].to_tensordict()
         if embedding is not None:
             add_instruction_embedding(ep, dataset, embedding)
-        obs = [ep.get(k) for k in in_keys]
-        nxt = [ep.get(("next", k)) if ("next", k) in ep.keys(include_nested=True) else ep.get(k) for k in in_keys]
-        v1, v2 = net(*obs)
+        cur = module(ep.select(*keys))
+        nxt = TensorDict({}, ep.batch_size)
+        for k in keys:  # o_{t+1}; what "next" lacks (the instruction) is the step's own
+            nk = ("next", *_as_tuple(k))
+            nxt.set(k, ep.get(nk) if nk in ep.keys(include_nested=True) else ep.get(k))
         out.append({"episode_id": i, "success": bool(dataset.metas[i]["success"]),
-                    "values": torch.minimum(v1, v2).squeeze(-1).numpy(),
-                    "heads": torch.cat([v1, v2], -1).numpy(),
-                    "next_values": net.value(*nxt).squeeze(-1).numpy(),
+                    "values": cur.get("value").squeeze(-1).numpy(),
+                    "heads": cur.get("value_heads").numpy(),
+                    "next_values": module(nxt).get("value").squeeze(-1).numpy(),
                     "progress": ep.get(("next", "progress")).reshape(-1).float().numpy()})
     return out
 
