@@ -27,6 +27,7 @@ import time
 import torch
 from tensordict import TensorDict
 
+from uniintervene_trl.data.labels import DEFAULT_MIN_RANGE
 from uniintervene_trl.modules import (
     InterventionConfig,
     InterventionNet,
@@ -82,7 +83,7 @@ def main() -> None:
         v = value.value(obs)
         raw = torch.cat([raw[:, 1:], v], -1)
         lo, hi = torch.minimum(lo, v[0, 0]), torch.maximum(hi, v[0, 0])
-        td.set("value_history", (raw - lo) / (hi - lo).clamp_min(0.1))
+        td.set("value_history", (raw - lo) / (hi - lo).clamp_min(DEFAULT_MIN_RANGE))
         module(td)
 
     with torch.no_grad():

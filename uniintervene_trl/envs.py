@@ -198,7 +198,7 @@ def make_env(
         image_size: camera resolution in pixel modes.
         operator: ``False``, ``True`` or an :class:`~ur7e_envs.operator.OperatorConfig`:
             the simulated human takes over inside each env (its takeovers appear as
-            ``("next", "intervener") == 2`` and ``("next", "executed_action")``).
+            ``("next", "intervener") == Intervener.HUMAN`` (2) and ``("next", "executed_action")``).
         max_episode_steps: override of the task horizon.
         seed: seed the env(s) (``env.set_seed``).
         device: device of the tensordicts.

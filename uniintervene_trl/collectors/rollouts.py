@@ -32,7 +32,7 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 
 from .. import _keys
-from .._keys import ROLLOUT_SEED_BASE
+from .._keys import ROLLOUT_SEED_BASE, ObsMode
 from ..data.episodes import EpisodeLog, select_transition_keys
 from ..data.replay import AGENT, HUMAN, tag_transitions
 from ..data.rollouts import PERTURBATION_KEY
@@ -134,7 +134,7 @@ def collect_rollouts(
     out_dir: str | None = None,
     *,
     config: RolloutConfig | None = None,
-    obs_mode: Literal["state", "pixels", "state+pixels"] = "state",
+    obs_mode: ObsMode = "state",
     image_size: int = 128,
     seed: int = ROLLOUT_SEED_BASE,
     obs_keys: Sequence[NestedKey] | None = None,
@@ -142,8 +142,9 @@ def collect_rollouts(
     """Record expert episodes with injected perturbations (successes and failures).
 
     Episode ``i`` (its id in the log: appending to an existing ``out_dir`` continues the ids)
-    resets with seed ``seed + i`` (disjoint from demo seeds 1_000_000+, evaluation seeds
-    10_000+ and the hashed training seeds) and draws its plan from an RNG seeded by the same
+    resets with seed ``seed + i`` (default :data:`~uniintervene_trl._keys.ROLLOUT_SEED_BASE`:
+    disjoint from the demo seeds ``DEMO_SEED_BASE + i``, the evaluation seeds
+    ``EVAL_SEED_BASE + i`` and the hashed training seeds) and draws its plan from an RNG seeded by the same
     number and the task name, so a collection is reproducible episode by episode. Each episode ends at success
     (terminated) or at the horizon (truncated).
 
