@@ -45,8 +45,8 @@ from .robot import FINGER_TRAVEL, build_model_xml, solve_ik
 from .rotations import top_down_mat
 from .snapshot import SNAPSHOT_PHYSICS, SNAPSHOT_VERSION, SnapshotMixin
 
-__all__ = ["ObsMode", "OBS_MODES", "PROPRIO_DIM", "SNAPSHOT_PHYSICS", "SNAPSHOT_VERSION", "TaskStatus",
-           "UR7eTaskEnv", "top_down_mat", "upgrade_quaternion_state"]
+__all__ = ["HeldToolTaskEnv", "ObsMode", "OBS_MODES", "PROPRIO_DIM", "SNAPSHOT_PHYSICS", "SNAPSHOT_VERSION",
+           "TaskStatus", "UR7eTaskEnv", "top_down_mat", "upgrade_quaternion_state"]
 
 logger = logging.getLogger(__name__)
 
@@ -428,3 +428,28 @@ class UR7eTaskEnv(SnapshotMixin, gym.Env, abc.ABC):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+class HeldToolTaskEnv(UR7eTaskEnv):
+    """Base class of the tasks whose tool starts in the closed hand (plug, RAM module, eraser).
+
+    By default the hand stays closed on the tool whatever the gripper command (HIL-SERL's
+    ``GripperCloseEnv``), so the gripper is not an action dimension of the task; with
+    ``allow_release=True`` an opening command lets go of it (each task defines how).
+
+    Args:
+        obs_mode, image_size, render_mode, control: as :class:`UR7eTaskEnv`.
+        allow_release: an opening gripper command releases the tool.
+    """
+
+    _snapshot_config_attrs: ClassVar[tuple[str, ...]] = ("allow_release",)
+
+    def __init__(self, obs_mode: ObsMode = "state", image_size: int = 128, render_mode: str | None = None,
+                 control: ControlConfig | None = None, *, allow_release: bool = False):
+        self.allow_release = bool(allow_release)
+        super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode, control=control)
+
+    @property
+    def uses_gripper(self) -> bool:  # type: ignore[override]
+        """The gripper matters only if opening it releases the tool (``allow_release``)."""
+        return self.allow_release

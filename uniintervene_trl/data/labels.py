@@ -17,12 +17,8 @@ normalization, TVR target, value history), :mod:`~uniintervene_trl.data.mining` 
 rules, their statistics, :func:`add_trigger_targets`) and :mod:`~uniintervene_trl.data.agreement`
 (ground truth and label agreement); this module re-exports them.
 
-Conventions. Time is the last dimension of every value array (an episode log stores
-``[T, 1]`` columns: pass ``values[..., 0]``). Functions accept ``numpy`` arrays or torch
-tensors and return the same kind. Steps before the episode start are padded with ``V_0``
-(so ``Delta V = 0`` there). The value history is computed on the values as given: at
-deployment the per-episode normalization (which needs the whole episode) is unavailable, so
-feed the encoder the raw value and regress the normalized-value ``R_t``.
+Conventions (time on the last dimension, numpy or torch in and out, ``V_0`` padding): see
+:mod:`~uniintervene_trl.data.targets`.
 """
 
 from __future__ import annotations

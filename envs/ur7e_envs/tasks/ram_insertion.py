@@ -63,7 +63,7 @@ import math
 import mujoco
 import numpy as np
 
-from ..base import TaskStatus, UR7eTaskEnv
+from ..base import HeldToolTaskEnv, TaskStatus, UR7eTaskEnv
 from ..control import GRIPPER_THRESHOLD, ControlConfig
 from ..robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains
 from ..rotations import mat_to_quat, pitch_quat, top_down_mat
@@ -118,7 +118,7 @@ def _wrap_half_pi(a: float) -> float:
     return (a + math.pi / 2) % math.pi - math.pi / 2
 
 
-class RAMInsertionEnv(UR7eTaskEnv):
+class RAMInsertionEnv(HeldToolTaskEnv):
     """Align a held RAM module with a slot and press it home until the latches close.
 
     See the module docstring for the scene, the randomization ranges, the force mechanism,
@@ -169,26 +169,6 @@ class RAMInsertionEnv(UR7eTaskEnv):
     _snapshot_attrs = ("_slot_yaw", "latched", "_contact_force", "_housing_force")
     _snapshot_model_fields = (*UR7eTaskEnv._snapshot_model_fields, "body_pos", "body_quat",
                               "actuator_forcerange", "geom_pos", "geom_quat", "body_gravcomp")
-    _snapshot_config_attrs = ("allow_release",)
-
-    def __init__(
-        self,
-        obs_mode: str = "state",
-        image_size: int = 128,
-        render_mode: str | None = None,
-        control: ControlConfig | None = None,
-        *,
-        allow_release: bool = False,
-    ):
-        #: a gripper command < 0 releases the module (False: the gripper stays closed on it,
-        #: as in insertion setups whose policy does not control the gripper)
-        self.allow_release = bool(allow_release)
-        super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode, control=control)
-
-    @property
-    def uses_gripper(self) -> bool:  # type: ignore[override]
-        """The gripper matters only if opening it releases the module."""
-        return self.allow_release
 
     # ------------------------------------------------------------------ scene
     def _scene_parts(self) -> dict[str, str]:

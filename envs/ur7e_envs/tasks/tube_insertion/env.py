@@ -8,7 +8,7 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
-from ...base import TaskStatus, UR7eTaskEnv
+from ...base import HeldToolTaskEnv, TaskStatus, UR7eTaskEnv
 from ...control import GRIPPER_THRESHOLD, ControlConfig
 from ...robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains
 from ...rotations import (
@@ -55,7 +55,7 @@ from .scene import (
 __all__ = ["TubeInsertionEnv"]
 
 
-class TubeInsertionEnv(TubeInsertionExpert, UR7eTaskEnv):
+class TubeInsertionEnv(TubeInsertionExpert, HeldToolTaskEnv):
     """Insert the plug of a flexible tube, held in the gripper, into a chamfered port.
 
     See the package docstring (:mod:`ur7e_envs.tasks.tube_insertion`) for the scene, the
@@ -108,19 +108,8 @@ class TubeInsertionEnv(TubeInsertionExpert, UR7eTaskEnv):
     _snapshot_model_fields: ClassVar[tuple[str, ...]] = (
         *UR7eTaskEnv._snapshot_model_fields, "body_pos", "body_quat", "geom_contype", "geom_conaffinity",
     )
-    _snapshot_config_attrs: ClassVar[tuple[str, ...]] = ("allow_release",)
 
     # ------------------------------------------------------------------ scene
-    def __init__(self, obs_mode: str = "state", image_size: int = 128, render_mode: str | None = None,
-                 control: ControlConfig | None = None, *, allow_release: bool = False):
-        self.allow_release = bool(allow_release)
-        super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode, control=control)
-
-    @property
-    def uses_gripper(self) -> bool:  # type: ignore[override]
-        """The gripper matters only if opening it releases the plug."""
-        return self.allow_release
-
     def _scene_parts(self) -> dict[str, str]:
         return scene_parts()
 

@@ -8,7 +8,7 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from ...base import TaskStatus, UR7eTaskEnv
+from ...base import HeldToolTaskEnv, TaskStatus, UR7eTaskEnv
 from ...control import ControlConfig
 from ...robot import FINGER_TRAVEL, GRIPPER_STROKE, ImpedanceGains, solve_ik
 from ...rotations import axis_angle_mat, mat_to_quat
@@ -36,7 +36,7 @@ from .scene import (
 __all__ = ["WipeWhiteboardEnv"]
 
 
-class WipeWhiteboardEnv(WipeWhiteboardExpert, UR7eTaskEnv):
+class WipeWhiteboardEnv(WipeWhiteboardExpert, HeldToolTaskEnv):
     """Wipe the marked region of a vertical whiteboard with the held eraser.
 
     Scene: a whiteboard (front face ``x = 0.70``, y in [-0.34, 0.34], z in [0, 0.46]), a
@@ -127,27 +127,7 @@ class WipeWhiteboardEnv(WipeWhiteboardExpert, UR7eTaskEnv):
     _snapshot_model_fields: ClassVar[tuple[str, ...]] = (
         *UR7eTaskEnv._snapshot_model_fields, "body_pos", "geom_rgba",
     )
-    _snapshot_config_attrs: ClassVar[tuple[str, ...]] = ("allow_release",)
     needs_substep_hook: ClassVar[bool] = True
-
-    def __init__(
-        self,
-        obs_mode: str = "state",
-        image_size: int = 128,
-        render_mode: str | None = None,
-        control: ControlConfig | None = None,
-        *,
-        allow_release: bool = False,
-    ):
-        #: a gripper command < 0 drops the eraser (default False: the hand stays closed on it
-        #: whatever the command, as HIL-SERL's ``GripperCloseEnv``)
-        self.allow_release = bool(allow_release)
-        super().__init__(obs_mode=obs_mode, image_size=image_size, render_mode=render_mode, control=control)
-
-    @property
-    def uses_gripper(self) -> bool:  # type: ignore[override]
-        """The gripper matters only if opening it drops the eraser (``allow_release``)."""
-        return self.allow_release
 
     # ------------------------------------------------------------------ scene
     def _scene_parts(self) -> dict[str, str]:
