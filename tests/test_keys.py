@@ -30,6 +30,9 @@ def test_intervener_is_one_enum_everywhere():
 def test_obs_modes_are_one_definition():
     assert uniintervene_trl.OBS_MODES is ur7e_envs.types.OBS_MODES is _keys.OBS_MODES
     assert ur7e_envs.OBS_MODES == ("state", "pixels", "state+pixels")
+    from ur7e_envs import base
+
+    assert base.OBS_MODES is ur7e_envs.types.OBS_MODES and base.ObsMode is ur7e_envs.types.ObsMode
 
 
 @pytest.mark.parametrize("mode", ["state", "pixels", "state+pixels"])

@@ -33,7 +33,7 @@ from __future__ import annotations
 import abc
 import logging
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
@@ -44,16 +44,14 @@ from .control import ACTION_DIM, CartesianController, ControlConfig
 from .robot import FINGER_TRAVEL, build_model_xml, solve_ik
 from .rotations import top_down_mat
 from .snapshot import SNAPSHOT_PHYSICS, SNAPSHOT_VERSION, SnapshotMixin
+from .types import CAMERAS, OBS_MODES, PIXEL_KEYS, STATE_KEY, ObsMode
 
 __all__ = ["HeldToolTaskEnv", "ObsMode", "OBS_MODES", "PROPRIO_DIM", "SNAPSHOT_PHYSICS", "SNAPSHOT_VERSION",
            "TaskStatus", "UR7eTaskEnv", "top_down_mat", "upgrade_quaternion_state"]
 
 logger = logging.getLogger(__name__)
 
-ObsMode = Literal["state", "pixels", "state+pixels"]
-OBS_MODES: tuple[str, ...] = ("state", "pixels", "state+pixels")
 PROPRIO_DIM = 22
-CAMERAS = ("scene_cam", "wrist_cam")
 _SIM_WARNINGS = (
     mujoco.mjtWarning.mjWARN_BADQACC,
     mujoco.mjtWarning.mjWARN_BADQVEL,
@@ -159,12 +157,12 @@ class UR7eTaskEnv(SnapshotMixin, gym.Env, abc.ABC):
         self._init_snapshot()
         state_dim = PROPRIO_DIM + (self.task_feature_dim if obs_mode != "pixels" else 0)
         obs_spaces: dict[str, spaces.Space] = {
-            "state": spaces.Box(-np.inf, np.inf, (state_dim,), np.float32)
+            STATE_KEY: spaces.Box(-np.inf, np.inf, (state_dim,), np.float32)
         }
         if obs_mode != "state":
             shape = (self.image_size, self.image_size, 3)
-            obs_spaces["pixels_scene"] = spaces.Box(0, 255, shape, np.uint8)
-            obs_spaces["pixels_wrist"] = spaces.Box(0, 255, shape, np.uint8)
+            for key in PIXEL_KEYS:
+                obs_spaces[key] = spaces.Box(0, 255, shape, np.uint8)
         self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
 
@@ -301,7 +299,7 @@ class UR7eTaskEnv(SnapshotMixin, gym.Env, abc.ABC):
             self._vopt = mujoco.MjvOption()
             self._vopt.sitegroup[:] = 0
         out = {}
-        for key, cam in (("pixels_scene", "scene_cam"), ("pixels_wrist", "wrist_cam")):
+        for key, cam in zip(PIXEL_KEYS, CAMERAS):
             self._renderer.update_scene(self.data, camera=self._cam_ids[cam], scene_option=self._vopt)
             out[key] = self._renderer.render().copy()
         return out
@@ -312,7 +310,7 @@ class UR7eTaskEnv(SnapshotMixin, gym.Env, abc.ABC):
             state = proprio
         else:
             state = np.concatenate([proprio, np.asarray(self._task_features(), dtype=np.float64)])
-        obs: dict[str, np.ndarray] = {"state": state.astype(np.float32)}
+        obs: dict[str, np.ndarray] = {STATE_KEY: state.astype(np.float32)}
         if self.obs_mode != "state":
             obs.update(self._render_cameras())
         return obs
