@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from uniintervene_trl._keys import INSTRUCTION_EMBEDDING_KEY, OBSERVATION_KEY
 from uniintervene_trl.modules.recovery import (
     RecoveryActor,
     RecoveryPolicy,
@@ -62,9 +63,9 @@ def _synthetic(obs_dim: int = 44, items: int = 120, seed: int = 0):
               + 0.1 * np.sin(6 * t + rng.uniform(0, 6, (4000, 1, 7))))
     chunks[..., 6] = np.sign(rng.normal(size=(4000, 1)))
     tok = FASTTokenizer().fit(np.clip(chunks, -1, 1))
-    fail = TensorDict({"observation": torch.randn(items, obs_dim, generator=g),
+    fail = TensorDict({OBSERVATION_KEY: torch.randn(items, obs_dim, generator=g),
                        "state": torch.randn(items, 22, generator=g)}, [items])
-    memory = RecoveryMemory.from_segments(fail, fail.clone(), LatentEmbedder(net.encoder, ["observation"]),
+    memory = RecoveryMemory.from_segments(fail, fail.clone(), LatentEmbedder(net.encoder, [OBSERVATION_KEY]),
                                           task="PickEggplant")
     cfg = RecoveryPolicyConfig(obs_dim=obs_dim, goal_obs_dim=obs_dim, goal_state_dim=22, instruction_dim=32,
                                vocab_size=recovery_vocab_size(tok))
@@ -99,9 +100,9 @@ def main() -> None:
     cfg = policy.config
     actor = RecoveryActor(policy, tok)
     obs_dim = cfg.obs_dim
-    td0 = TensorDict({"observation": torch.randn(obs_dim)}, [])
+    td0 = TensorDict({OBSERVATION_KEY: torch.randn(obs_dim)}, [])
     if cfg.instruction_dim:
-        td0.set("instruction_embedding", torch.randn(cfg.instruction_dim))
+        td0.set(INSTRUCTION_EMBEDDING_KEY, torch.randn(cfg.instruction_dim))
     memory.retrieve(td0)
     inputs = actor._inputs(td0)
     tokens = policy.generate(*inputs)
@@ -112,7 +113,7 @@ def main() -> None:
     detok_ms = _time(lambda: actor.decode_tokens(tokens), args.repeats, args.warmup)
 
     def chunk():
-        td = td0.select("observation", *(["instruction_embedding"] if cfg.instruction_dim else []))
+        td = td0.select(OBSERVATION_KEY, *([INSTRUCTION_EMBEDDING_KEY] if cfg.instruction_dim else []))
         memory.retrieve(td)
         return actor(td)["recovery_chunk"]
 

@@ -23,8 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+from ur7e_envs.types import STATE_KEY
 
-from .._keys import INSTRUCTION_EMBEDDING_KEY
+from .._keys import INSTRUCTION_EMBEDDING_KEY, OBSERVATION_KEY, PIXEL_KEYS
 from ..data.labels import MiningConfig
 from ..data.rollouts import RolloutDataset
 from .audit import trigger_steps
@@ -140,8 +141,8 @@ def failure_states(env, dataset: RolloutDataset, episodes: Sequence[ScoredEpisod
 
 
 def _observation_td(obs: Mapping[str, np.ndarray], instruction: torch.Tensor | None) -> TensorDictBase:
-    td = TensorDict({"observation": torch.as_tensor(obs["state"], dtype=torch.float32)}, [])
-    for k in ("pixels_scene", "pixels_wrist"):
+    td = TensorDict({OBSERVATION_KEY: torch.as_tensor(obs[STATE_KEY], dtype=torch.float32)}, [])
+    for k in PIXEL_KEYS:
         if k in obs:
             td.set(k, torch.as_tensor(obs[k]))
     if instruction is not None:
