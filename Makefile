@@ -17,7 +17,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+LINT_PATHS := uniintervene_trl envs recipes tests bench notebooks
+
 test: $(STAMP)
+	$(PY) -m ruff check $(LINT_PATHS)
 	$(PY) -m pytest
 
 demo: $(STAMP)
@@ -29,7 +32,7 @@ bench: $(STAMP)
 	$(PY) bench/critic_latency.py
 
 lint: $(STAMP)
-	$(PY) -m ruff check uniintervene_trl envs recipes tests bench
+	$(PY) -m ruff check $(LINT_PATHS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache
