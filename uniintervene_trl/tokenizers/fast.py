@@ -33,16 +33,18 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, fields
 from typing import Any
 
 import numpy as np
 from tokenizers import Tokenizer, models, trainers
 
 from .._utils import atomic_dir
+from ._dct import _PUA_SIZE, _PUA_START, _to_str, action_chunks, dct_matrix
+from .config import _FORMAT, _FORMAT_VERSION, CONFIG_FILE, FALLBACKS, TOKENIZER_FILE, FASTConfig
+from .report import tokenizer_report
 
 __all__ = [
     "CONFIG_FILE",
@@ -56,151 +58,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-#: the fallbacks of an invalid (wrong-length) sequence, see :class:`FASTConfig`
-FALLBACKS = ("pad_truncate", "zeros", "hold")
-#: file names inside a saved tokenizer folder
-TOKENIZER_FILE = "tokenizer.json"
-CONFIG_FILE = "fast_config.json"
-
-_FORMAT = "uniintervene_fast"
-_FORMAT_VERSION = 1
-#: first code point of the integer alphabet: the Basic Multilingual Plane's Private Use Area
-_PUA_START = 0xE000
-#: size of that area (U+E000..U+F8FF); a larger alphabet is refused
-_PUA_SIZE = 0xF8FF - 0xE000 + 1
-
-
-@dataclass(frozen=True)
-class FASTConfig:
-    """Settings of a :class:`FASTTokenizer` ([P] = paper, [U] = our default).
-
-    Args:
-        horizon: ``H``, steps per chunk [P: 8].
-        action_dim: ``D``, action dimensions [P: 7, end-effector delta + gripper].
-        scale: quantization scale, ``Q = round(scale * C)`` [P/reference: 10]. Larger means
-            smaller error and more tokens.
-        vocab_size: the most BPE tokens (alphabet + merges) [reference: 1024].
-        min_frequency: BPE merges need at least this many occurrences [reference: 2].
-        q_low, q_high: the normalization quantiles [reference: 0.01, 0.99].
-        min_range: [U: 0.1, raw action units] the smallest ``q99 - q01``: a narrower range
-            is widened to ``min_range`` around its midpoint. A constant dimension (a gripper
-            that is always +1) would otherwise divide by ~0. Raw actions span ``[-1, 1]``,
-            so 0.1 is 5 % of the span; a guarded dimension is still quantized to about
-            ``0.1 / 2 * 0.029 = 0.0015`` raw RMSE.
-        max_len: [U: 32] the classification head's sequence length, EOS included
-            (:meth:`FASTTokenizer.pad`).
-        fallback: what :meth:`FASTTokenizer.decode` returns for a sequence of the wrong
-            length [U: ``"pad_truncate"``]:
-
-            * ``"pad_truncate"``: pad with zero coefficients or truncate to ``H * D``, then
-              decode as usual (UniVLA's choice; keeps what was predicted);
-            * ``"zeros"``: the all-zero chunk in *normalized* space, as the reference does:
-              after denormalizing this is the midpoint of ``[q01, q99]`` of every dimension,
-              **not** "no motion" (nor a neutral gripper);
-            * ``"hold"``: a NaN chunk, meaning "no new chunk": the caller repeats its
-              previous chunk (or stops).
-
-            The validity mask is ``False`` in every case.
-        clip_input: [U: True] clip normalized inputs to ``[-1, 1]`` before the DCT. Decoding
-            clips anyway, so values beyond the quantiles cannot be reproduced; clipping first
-            keeps the alphabet bounded (at most ``2 * round(scale * sqrt(H)) + 1`` symbols)
-            and the targets decodable. The reference (openpi) does not clip.
-
-    Examples:
-        >>> FASTConfig().horizon, FASTConfig().fallback
-        (8, 'pad_truncate')
-        >>> FASTConfig(fallback="stop")
-        Traceback (most recent call last):
-        ...
-        ValueError: fallback must be one of ('pad_truncate', 'zeros', 'hold'), got 'stop'
-    """
-
-    horizon: int = 8
-    action_dim: int = 7
-    scale: float = 10.0
-    vocab_size: int = 1024
-    min_frequency: int = 2
-    q_low: float = 0.01
-    q_high: float = 0.99
-    min_range: float = 0.1
-    max_len: int = 32
-    fallback: str = "pad_truncate"
-    clip_input: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("horizon", "action_dim", "vocab_size", "min_frequency", "max_len"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not (math.isfinite(self.scale) and self.scale > 0):
-            raise ValueError(f"scale must be positive, got {self.scale!r}")
-        if not (0.0 <= self.q_low < self.q_high <= 1.0):
-            raise ValueError(f"need 0 <= q_low < q_high <= 1, got {self.q_low!r}, {self.q_high!r}")
-        if not (math.isfinite(self.min_range) and self.min_range > 0):
-            raise ValueError(f"min_range must be positive, got {self.min_range!r}")
-        if self.fallback not in FALLBACKS:
-            raise ValueError(f"fallback must be one of {FALLBACKS}, got {self.fallback!r}")
-
-
-def dct_matrix(n: int) -> np.ndarray:
-    """The orthonormal DCT-II matrix ``M`` (``[n, n]``): ``M @ x`` is ``dct(x, norm="ortho")``.
-
-    ``M[k, t] = sqrt(2 / n) * cos(pi * (2t + 1) * k / (2n))``, row 0 scaled by ``1 / sqrt(2)``;
-    ``M`` is orthogonal, so the inverse DCT is ``M.T``.
-
-    Args:
-        n: the transform length (the chunk horizon).
-
-    Examples:
-        >>> import scipy.fft
-        >>> x = np.random.default_rng(0).normal(size=(8, 3))
-        >>> bool(np.allclose(dct_matrix(8) @ x, scipy.fft.dct(x, type=2, axis=0, norm="ortho")))
-        True
-        >>> bool(np.allclose(dct_matrix(8) @ dct_matrix(8).T, np.eye(8)))
-        True
-    """
-    t = np.arange(n)
-    m = np.sqrt(2.0 / n) * np.cos(np.pi * (2 * t[None, :] + 1) * t[:, None] / (2 * n))
-    m[0] /= np.sqrt(2.0)
-    return m
-
-
-def action_chunks(actions: Any, horizon: int = 8, stride: int = 1) -> np.ndarray:
-    """Cut one episode's actions ``[T, D]`` into chunks ``[N, horizon, D]`` (windows inside it).
-
-    Window ``i`` holds steps ``i * stride .. i * stride + horizon - 1``; an episode shorter
-    than ``horizon`` gives no chunk (``[0, horizon, D]``).
-
-    Args:
-        actions: ``[T, D]`` array (numpy or a CPU torch tensor).
-        horizon: steps per chunk.
-        stride: steps between the starts of consecutive chunks.
-
-    Examples:
-        >>> a = np.arange(20.0).reshape(10, 2)
-        >>> action_chunks(a, horizon=8).shape
-        (3, 8, 2)
-        >>> action_chunks(a, horizon=8, stride=2)[:, 0, 0].tolist()
-        [0.0, 4.0]
-        >>> action_chunks(a[:5], horizon=8).shape
-        (0, 8, 2)
-    """
-    arr = actions.detach().cpu().numpy() if hasattr(actions, "detach") else np.asarray(actions)
-    if arr.ndim != 2:
-        raise ValueError(f"actions must be one episode of shape [T, D], got {arr.shape}")
-    if horizon < 1 or stride < 1:
-        raise ValueError(f"horizon and stride must be >= 1, got {horizon}, {stride}")
-    if arr.shape[0] < horizon:
-        return np.zeros((0, horizon, arr.shape[1]), dtype=arr.dtype)
-    windows = np.lib.stride_tricks.sliding_window_view(arr, horizon, axis=0)  # [N, D, H]
-    return np.ascontiguousarray(windows[::stride].transpose(0, 2, 1))
-
-
-def _to_str(codes: np.ndarray) -> list[str]:
-    """Rows of alphabet indices ``[N, L]`` -> one Private-Use-Area string per row."""
-    points = (codes.astype(np.int64) + _PUA_START).astype("<u4")
-    return [row.tobytes().decode("utf-32-le") for row in points]
 
 
 class FASTTokenizer:
@@ -637,65 +494,3 @@ class FASTTokenizer:
             raise ValueError(f"FAST tokenizer {tok_file!r} does not match {cfg_file!r} "
                              f"({len(missing)} alphabet symbols missing)")
         return obj
-
-
-def tokenizer_report(tok: FASTTokenizer, chunks: Any) -> dict[str, Any]:
-    """Round-trip quality of ``tok`` on (held-out) raw chunks ``[N, H, D]``.
-
-    Errors are over the valid decodes. ``rmse``, ``rmse_raw``, ``max_abs_err`` and
-    ``max_abs_err_raw`` compare with the originals clipped into ``[q01, q99]`` (what the
-    tokenizer can represent: the quantization error, bounded by about
-    ``1 / (scale * sqrt(12))`` in normalized units); ``rmse_total`` and ``rmse_raw_total``
-    compare with the unclipped originals, so values beyond the quantiles (``clip_rate`` of
-    them) count too.
-
-    Returns:
-        a dict: ``rmse`` (normalized units), ``rmse_raw`` (raw units), ``rmse_per_dim``
-        (normalized), ``max_abs_err`` (normalized), ``max_abs_err_raw``, ``rmse_total``,
-        ``rmse_raw_total``, ``clip_rate`` (fraction of normalized values outside
-        ``[-1, 1]``), ``tokens_per_chunk`` (mean), ``tokens_p95``, ``tokens_max``,
-        ``valid_rate``, ``within_max_len`` (fraction whose tokens + EOS fit
-        ``config.max_len``, see :meth:`FASTTokenizer.pad`), ``n_chunks``, ``vocab_size``,
-        ``alphabet_size``, ``compression`` (``H * D`` values per token).
-
-    Examples:
-        >>> chunks = np.random.default_rng(0).normal(0, 0.3, (200, 8, 7))
-        >>> r = tokenizer_report(FASTTokenizer().fit(chunks[:150]), chunks[150:])
-        >>> r["valid_rate"], r["n_chunks"], r["rmse"] < 0.03
-        (1.0, 50, True)
-    """
-    arr, _ = tok._check_chunks(chunks)
-    n, nan = arr.shape[0], float("nan")
-    ids = tok.encode(arr)
-    decoded, valid = tok.decode(ids) if n else (arr.copy(), np.zeros(0, dtype=bool))
-    lengths = np.array([len(s) for s in ids], dtype=np.float64)
-    x, x_hat = tok.normalize(arr[valid]), tok.normalize(decoded[valid])
-    x_clip = np.clip(x, -1.0, 1.0)
-    err, err_total = x_hat - x_clip, x_hat - x
-    err_raw = decoded[valid] - tok.denormalize(x_clip)
-    err_raw_total = decoded[valid] - arr[valid]
-    some = err.size > 0
-
-    def _rms(e: np.ndarray, axis: Any = None) -> Any:
-        return np.sqrt(np.mean(e**2, axis=axis)) if some else nan
-
-    return {
-        "n_chunks": int(n),
-        "rmse": float(_rms(err)),
-        "rmse_raw": float(_rms(err_raw)),
-        "rmse_per_dim": ([float(v) for v in _rms(err, axis=(0, 1))] if some
-                         else [nan] * tok.config.action_dim),
-        "max_abs_err": float(np.abs(err).max()) if some else nan,
-        "max_abs_err_raw": float(np.abs(err_raw).max()) if some else nan,
-        "rmse_total": float(_rms(err_total)),
-        "rmse_raw_total": float(_rms(err_raw_total)),
-        "clip_rate": float(np.mean(np.abs(tok.normalize(arr)) > 1.0)) if n else nan,
-        "tokens_per_chunk": float(lengths.mean()) if n else nan,
-        "tokens_p95": float(np.percentile(lengths, 95)) if n else nan,
-        "tokens_max": int(lengths.max()) if n else 0,
-        "valid_rate": float(valid.mean()) if n else nan,
-        "within_max_len": float(np.mean(lengths + 1 <= tok.config.max_len)) if n else nan,
-        "vocab_size": tok.vocab_size,
-        "alphabet_size": tok.alphabet_size,
-        "compression": float(tok.config.horizon * tok.config.action_dim / lengths.mean()) if n else nan,
-    }
