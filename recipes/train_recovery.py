@@ -83,6 +83,9 @@ def main() -> None:
     p.add_argument("--max-len", type=int, default=32, help="token positions per chunk, EOS included")
     p.add_argument("--vocab-size", type=int, default=1024, help="FAST BPE vocabulary (paper default 1024)")
     p.add_argument("--dropout", type=float, default=0.0, help="dropout of the policy's Transformer layers")
+    p.add_argument("--goal-source", default="hindsight", choices=["hindsight", "retrieved"],
+                   help="the goal a training segment is conditioned on: its own o_{t+L} (the paper's BC pairs) or "
+                        "the memory's top-1 goal from another episode (what the policy sees when deployed)")
     p.add_argument("--states", type=int, default=60, help="held-out failure states for the recovery rate")
     p.add_argument("--chunks", type=int, default=2)
     p.add_argument("--min-rise", type=float, default=0.2)
@@ -119,6 +122,11 @@ def main() -> None:
                                           tok, vocab, args.max_len, instruction)
     seg_val, trunc_val = _with_tokens(TensorDict.load_memmap(os.path.join(args.memory, "segments_val")),
                                       tok, vocab, args.max_len, instruction)
+    if args.goal_source == "retrieved":
+        goal_memory = load_recovery_memory(os.path.join(args.memory, "memory"), net.encoder, task=args.task)
+        for seg in (seg_train, seg_val):
+            if seg.shape[0]:
+                goal_memory.retrieve_excluding(seg)
     if seg_train.shape[0] == 0:
         raise SystemExit(f"{args.memory} holds no candidate segments of the train split: nothing to train on "
                          "(rebuild the memory with more rollouts or a smaller --delta, and say so)")
@@ -133,7 +141,8 @@ def main() -> None:
                                                 epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                                                 seed=args.seed)
         save_recovery_policy(policy, os.path.join(args.out, f"policy_{name}"),
-                             {"task": args.task, "memory": os.path.normpath(args.memory), "epochs": args.epochs})
+                             {"task": args.task, "memory": os.path.normpath(args.memory), "epochs": args.epochs,
+                              "goal_source": args.goal_source})
         policies[name] = policy
         histories[name] = history
         evals[name] = evaluate_recovery_policy(policy, tok, seg_val) if seg_val.shape[0] else {}
@@ -182,6 +191,8 @@ def main() -> None:
             "recovery_unsafe": rates["recovery"]["unsafe"],
             "baselines": {k: rates[k]["rate"] for k in ("zero", "logged", "no_goal")},
             "expert_rate": rates["expert"]["rate"], "segments_train": seg_train.shape[0],
+            "goal_source": args.goal_source, "recovery_config": {k: getattr(args, k) for k in (
+                "epochs", "lr", "max_len", "vocab_size", "dropout", "goal_source", "chunks", "min_rise")},
         })
 
 

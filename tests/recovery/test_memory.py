@@ -234,3 +234,20 @@ def test_build_from_scored_rollouts(tmp_path):
     audit = retrieval_audit(mem, scored)
     assert audit["all"]["queries"] == sum(s.length for s in scored)
     assert -1.0 <= audit["all"]["top1"] <= 1.0 + 1e-6
+
+
+def test_retrieve_excluding_never_returns_the_rows_own_episode():
+    n = 6
+    obs = torch.eye(n)
+    fail = TensorDict({"observation": obs, "state": obs}, [n])
+    goal = TensorDict({"observation": 2 * obs, "state": 2 * obs}, [n])
+    meta = TensorDict({"episode_id": torch.tensor([0, 0, 1, 1, 2, 2])}, [n])
+    mem = RecoveryMemory.from_segments(fail, goal, LatentEmbedder(nn.Identity(), ["observation"]), task="T",
+                                       metadata=meta)
+    # rows equal to entries 0 and 2: plain retrieval returns themselves, the excluding one another episode's
+    td = TensorDict({"observation": obs[[0, 2]] + 0.1 * obs[[1, 3]], "episode_id": torch.tensor([[0], [1]])}, [2])
+    assert mem.retrieve(td.clone(), write=False)["recovery_goal", "index"].squeeze(-1).tolist() == [0, 2]
+    mem.retrieve_excluding(td)
+    idx = td["recovery_goal", "index"].squeeze(-1)
+    assert (meta["episode_id"][idx] != td["episode_id"].squeeze(-1)).all()
+    assert torch.equal(td["recovery_goal", "observation"], goal["observation"][idx])

@@ -452,6 +452,30 @@ class RecoveryMemory:
         return idx, best
 
     @torch.no_grad()
+    def retrieve_excluding(self, td: TensorDictBase, episode_key: NestedKey = "episode_id") -> TensorDictBase:
+        """Replace the goal of each (training) row by the goal retrieved from its failure state.
+
+        The top-1 entry (Eq. 7) among the entries of OTHER episodes than the row's
+        (``td[episode_key]``, matched against the entries' ``episode_id``), so a training
+        segment never retrieves itself. Writes the goal keys of :meth:`retrieve` into ``td``
+        (in place) and returns it. Used to train the recovery policy on the goals it sees at
+        deployment (``goal_source="retrieved"``) instead of the segment's own hindsight goal.
+        """
+        if len(self) == 0:
+            raise RuntimeError(f"the recovery memory of {self.task} is empty")
+        sim = self.similarities(self.embedder.from_tensordict(td))
+        same = td.get(episode_key).reshape(-1, 1) == self.entries.get("episode_id").reshape(1, -1)
+        best, idx = sim.masked_fill(same.reshape(sim.shape), float("-inf")).max(-1)
+        if bool(torch.isinf(best).any()):
+            raise ValueError("a row's episode holds every memory entry: nothing else to retrieve")
+        goal = self.entries.get("goal")[idx]
+        td.set(GOAL_OBSERVATION_KEY, goal.get("observation"))
+        td.set(GOAL_STATE_KEY, goal.get("state"))
+        td.set(GOAL_INDEX_KEY, idx.unsqueeze(-1))
+        td.set(GOAL_SIMILARITY_KEY, best.unsqueeze(-1))
+        return td
+
+    @torch.no_grad()
     def retrieve(self, td: TensorDictBase, *, write: bool = True) -> TensorDictBase:
         """Retrieve the goal of the most similar failure state, per row of ``td`` (Eq. 7).
 
