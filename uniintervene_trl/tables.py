@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from .metrics import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
+from .metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
 
 __all__ = ["METHOD_ORDER", "PAPER_RETRIEVAL", "aggregate_records", "format_table1_runs", "format_seed_table",
            "settings_note", "format_recovery_tables"]

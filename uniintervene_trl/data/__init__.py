@@ -1,5 +1,10 @@
 """Datasets and buffers: episode logs, replay buffers, the rollout dataset, demo loading, labels and targets.
 
+The critics' training data is prepared here too: :mod:`~uniintervene_trl.data.value_batches`
+(balanced proxy-value batches with CQL candidates, instruction embeddings) and
+:mod:`~uniintervene_trl.data.critic_targets` (the intervention module's per-step targets from
+a frozen proxy value).
+
 Nothing here collects episodes or runs a policy: that is :mod:`uniintervene_trl.collectors`
 (``collect_demos``, ``collect_rollouts``, ``ExpertPolicy``, ``PerturbedExpertPolicy``,
 ``PerturbationConfig``, ``RolloutConfig``), whose names stay importable from here for older
@@ -10,6 +15,7 @@ from __future__ import annotations
 
 from .._utils import moved_names
 from .agreement import LabelAgreement, label_agreement, stagnation_ground_truth
+from .critic_targets import INTERVENTION_TARGET_KEYS, TargetConfig, prepare_intervention_data
 from .demos import load_demo_dataset
 from .episodes import (
     EPISODE_KEYS,
@@ -38,9 +44,11 @@ from .targets import (
     minmax_normalize,
     nttg_labels,
     running_minmax,
+    running_normalize_history,
     temporal_value_risk,
     value_history,
 )
+from .value_batches import CANDIDATES_KEY, add_instruction_embedding, make_value_batch
 
 __all__ = [
     "AGENT",
@@ -65,6 +73,7 @@ __all__ = [
     "minmax_normalize",
     "nttg_labels",
     "running_minmax",
+    "running_normalize_history",
     "stagnation_ground_truth",
     "temporal_value_risk",
     "value_history",
@@ -73,6 +82,12 @@ __all__ = [
     "RolloutDataset",
     "SplitConfig",
     "assign_splits",
+    "CANDIDATES_KEY",
+    "add_instruction_embedding",
+    "make_value_batch",
+    "INTERVENTION_TARGET_KEYS",
+    "TargetConfig",
+    "prepare_intervention_data",
 ]
 
 # moved to uniintervene_trl.collectors / uniintervene_trl.envs (data must not import them)

@@ -4,7 +4,8 @@
   successful episode, ``0`` on a failure (Appendix "Progress Labeling").
 * :func:`minmax_normalize`, :func:`temporal_value_risk`, :func:`value_history`: the
   temporal value-risk ``R_t`` of Eq. (5) on the per-episode min-max normalized value, and
-  the value window ``V_{t-K..t}`` read by the value-history encoder (Eq. 6).
+  the value window ``V_{t-K..t}`` read by the value-history encoder (Eq. 6), normalized
+  causally by :func:`running_normalize_history`.
 * :func:`mine_trigger_labels`: the three mining rules of Appendix "Temporal Value-Risk
   Trigger" (decline, plateau, abrupt drop), thresholds in :class:`MiningConfig`;
   :func:`label_statistics` summarizes the mined labels.
@@ -36,6 +37,7 @@ from .targets import (
     minmax_normalize,
     nttg_labels,
     running_minmax,
+    running_normalize_history,
     temporal_value_risk,
     value_history,
 )
@@ -52,6 +54,7 @@ __all__ = [
     "minmax_normalize",
     "nttg_labels",
     "running_minmax",
+    "running_normalize_history",
     "stagnation_ground_truth",
     "temporal_value_risk",
     "value_history",

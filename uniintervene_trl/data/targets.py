@@ -6,7 +6,8 @@
   (causal) min-max normalization of a value curve, guarded by :data:`DEFAULT_MIN_RANGE`.
 * :func:`temporal_value_risk`, :func:`value_history`: the temporal value-risk ``R_t`` of
   Eq. (5) on the normalized value, and the value window ``V_{t-K..t}`` read by the
-  value-history encoder (Eq. 6).
+  value-history encoder (Eq. 6); :func:`running_normalize_history` normalizes those windows
+  causally (by :func:`running_minmax`), as the intervention module reads them online.
 
 Conventions. Time is the last dimension of every value array (an episode log stores
 ``[T, 1]`` columns: pass ``values[..., 0]``). Functions accept ``numpy`` arrays or torch
@@ -23,8 +24,8 @@ import torch
 
 from ._arrays import Array, check_time_last
 
-__all__ = ["DEFAULT_MIN_RANGE", "minmax_normalize", "nttg_labels", "running_minmax", "temporal_value_risk",
-           "value_history"]
+__all__ = ["DEFAULT_MIN_RANGE", "minmax_normalize", "nttg_labels", "running_minmax", "running_normalize_history",
+           "temporal_value_risk", "value_history"]
 
 #: default ``min_range`` of :func:`minmax_normalize` (see there)
 DEFAULT_MIN_RANGE = 0.1
@@ -203,3 +204,24 @@ def value_history(values: Array, K: int = 8) -> Array:
     first = np.repeat(values[..., :1], K, axis=-1)
     padded = np.concatenate([first, values], -1)
     return np.lib.stride_tricks.sliding_window_view(padded, K + 1, axis=-1).copy()
+
+
+def running_normalize_history(history: torch.Tensor, values: torch.Tensor,
+                              min_range: float = DEFAULT_MIN_RANGE) -> torch.Tensor:
+    """Min-max normalize each window ``V_{t-K..t}`` by the running min / max of ``V_0..V_t`` (causal).
+
+    ``(V - min_{s<=t} V_s) / max(max_{s<=t} V_s - min_{s<=t} V_s, min_range)``: the online
+    stand-in of the per-episode normalization of the labels (which needs the whole episode).
+
+    Args:
+        history: ``[T, K + 1]`` windows of one episode.
+        values: ``[T]`` the episode's values.
+        min_range: the guard of :func:`minmax_normalize`.
+
+    Examples:
+        >>> v = torch.tensor([0.2, 0.4, 0.3])
+        >>> running_normalize_history(torch.stack([v, v, v]), v)[1]
+        tensor([0.0000, 1.0000, 0.5000])
+    """
+    lo, span = running_minmax(values, min_range)
+    return (history - lo[:, None]) / span[:, None]

@@ -1,34 +1,35 @@
-"""Losses and learners."""
+"""Losses and learners: the critics' objectives, BC, SAC, the recovery policy's loss.
+
+* :mod:`~uniintervene_trl.objectives.proxy_value`: :class:`ProxyValueLoss` (Eq. vf_proxy);
+* :mod:`~uniintervene_trl.objectives.intervention`: :class:`InterventionLoss` (Eqs. 3-6);
+* :mod:`~uniintervene_trl.objectives.losses`: :func:`binary_focal_loss`, :func:`reduce_loss`;
+* :mod:`~uniintervene_trl.objectives.sac`, :mod:`~uniintervene_trl.objectives.sac_fused`:
+  :class:`SACLearner`, :class:`FusedSAC`;
+* :mod:`~uniintervene_trl.objectives.bc`, :mod:`~uniintervene_trl.objectives.recovery`.
+
+The critics' data preparation, training loops and metrics that used to live here are in
+:mod:`uniintervene_trl.data`, :mod:`uniintervene_trl.trainers` and
+:mod:`uniintervene_trl.metrics`; their names stay importable from here (resolved on first
+access, so importing the losses does not import the trainers).
+"""
 
 from __future__ import annotations
 
+from .._utils import moved_names
 from .bc import BCConfig, train_bc
+from .intervention import _MOVED as _intervention_moved
 from .intervention import (
     INTERVENTION_TARGET_KEYS,
     InterventionLoss,
     InterventionLossConfig,
-    InterventionTrainConfig,
-    TargetConfig,
-    evaluate_intervention,
-    fit_normalization,
     normalized_mse,
-    prepare_intervention_data,
-    running_normalize_history,
-    train_intervention,
-    trigger_label_report,
 )
 from .losses import binary_focal_loss, reduce_loss
+from .proxy_value import _MOVED as _proxy_value_moved
 from .proxy_value import (
     CANDIDATES_KEY,
     ProxyValueLoss,
     ProxyValueLossConfig,
-    ProxyValueTrainConfig,
-    add_instruction_embedding,
-    episode_values,
-    make_value_batch,
-    spearman,
-    train_proxy_value,
-    value_quality,
 )
 from .recovery import RecoveryLoss, evaluate_recovery_policy, train_recovery_policy
 from .sac import SACConfig, SACLearner
@@ -46,26 +47,14 @@ __all__ = [
     "CANDIDATES_KEY",
     "ProxyValueLoss",
     "ProxyValueLossConfig",
-    "ProxyValueTrainConfig",
-    "add_instruction_embedding",
-    "episode_values",
-    "make_value_batch",
-    "spearman",
-    "train_proxy_value",
-    "value_quality",
     "INTERVENTION_TARGET_KEYS",
     "InterventionLoss",
     "InterventionLossConfig",
-    "InterventionTrainConfig",
-    "TargetConfig",
-    "evaluate_intervention",
-    "fit_normalization",
     "normalized_mse",
-    "prepare_intervention_data",
-    "running_normalize_history",
-    "train_intervention",
-    "trigger_label_report",
     "RecoveryLoss",
     "evaluate_recovery_policy",
     "train_recovery_policy",
 ]
+
+# moved to data / trainers / metrics; importable from here for older code
+__getattr__ = moved_names(__name__, {**_intervention_moved, **_proxy_value_moved})

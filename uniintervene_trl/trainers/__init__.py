@@ -1,11 +1,16 @@
-"""Training loops: the HIL-SERL trainer, its configuration and method registry, evaluation, checkpoints.
+"""Training loops: the HIL-SERL trainer (configuration, method registry, evaluation, checkpoints) and the critics' trainers.
 
 * :mod:`~uniintervene_trl.trainers.hil`: :class:`HILTrainer` (collection, replay, SAC updates);
 * :mod:`~uniintervene_trl.trainers.config`: :class:`HILConfig`, :data:`METHODS`,
   :func:`register_method`;
 * :mod:`~uniintervene_trl.trainers.evaluation`: :func:`evaluate_policy`;
 * :mod:`~uniintervene_trl.trainers.checkpoints`: :class:`CheckpointError`, :func:`load_actor`,
-  ``load_learner``.
+  ``load_learner``;
+* :mod:`~uniintervene_trl.trainers.value`: :func:`train_proxy_value`, :class:`ProxyValueTrainConfig`
+  (the proxy value function);
+* :mod:`~uniintervene_trl.trainers.intervention`: :func:`train_intervention`,
+  :class:`InterventionTrainConfig`, :func:`fit_normalization`, :func:`evaluate_intervention`
+  (the intervention module).
 """
 
 from __future__ import annotations
@@ -14,6 +19,14 @@ from .checkpoints import CheckpointError, load_actor
 from .config import METHODS, HILConfig, MethodSpec, register_method
 from .evaluation import evaluate_policy
 from .hil import HILTrainer
+from .intervention import (
+           InterventionTrainConfig,
+           evaluate_intervention,
+           fit_normalization,
+           train_intervention,
+)
+from .value import ProxyValueTrainConfig, train_proxy_value
 
 __all__ = ["METHODS", "CheckpointError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy",
-           "load_actor", "register_method"]
+           "load_actor", "register_method", "InterventionTrainConfig", "evaluate_intervention", "fit_normalization",
+           "train_intervention", "ProxyValueTrainConfig", "train_proxy_value"]
