@@ -39,3 +39,16 @@ def test_quickstart_critic_runs():
     td = namespace["td"]
     assert td["intervention_score"].shape == (30, 1) and namespace["trigger"].dtype == __import__("torch").bool
     assert {"q_future", "risk", "future_latent"} <= set(td.keys())
+
+
+def test_quickstart_recovery_runs():
+    code = _blocks()[3]
+    assert "RecoveryMemory.from_segments" in code and "RecoveryActor" in code
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
+    torch = __import__("torch")
+    now, memory, chunk = namespace["now"], namespace["memory"], namespace["chunk"]
+    assert tuple(chunk.shape) == (8, 7)
+    index = int(now["recovery_goal", "index"].reshape(-1)[0])
+    assert 0 <= index < len(memory)
+    assert now["recovery_chunk_valid"].dtype == torch.bool
