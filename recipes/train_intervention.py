@@ -27,7 +27,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch  # noqa: E402
 
-from uniintervene_trl.data import MiningConfig, RolloutDataset  # noqa: E402
+from uniintervene_trl.data import (  # noqa: E402
+    MiningConfig,
+    RolloutDataset,
+    TargetConfig,
+    add_instruction_embedding,
+    prepare_intervention_data,
+)
+from uniintervene_trl.metrics import trigger_label_report  # noqa: E402
 from uniintervene_trl.modules import (  # noqa: E402
     InstructionEmbedding,
     InterventionConfig,
@@ -36,14 +43,10 @@ from uniintervene_trl.modules import (  # noqa: E402
     save_intervention,
     value_in_keys,
 )
-from uniintervene_trl.objectives import (  # noqa: E402
+from uniintervene_trl.trainers.intervention import (  # noqa: E402
     InterventionTrainConfig,
-    TargetConfig,
-    add_instruction_embedding,
     evaluate_intervention,
-    prepare_intervention_data,
     train_intervention,
-    trigger_label_report,
 )
 
 VARIANTS = {"full": {}, "future": {"future": False}, "value": {"value": False}, "tvr": {"tvr": False}}

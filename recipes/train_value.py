@@ -4,7 +4,7 @@
     python recipes/train_value.py --rollouts runs/rollouts/PickEggplant --out runs/value/PickEggplant
 
 Trains :class:`~uniintervene_trl.modules.ProxyValue` with the objective of Eq. (vf_proxy)
-(:func:`~uniintervene_trl.objectives.train_proxy_value`), saves the artifact under
+(:func:`~uniintervene_trl.trainers.value.train_proxy_value`), saves the artifact under
 ``<out>/value`` (``weights.pt`` + ``config.json``, reload with
 :func:`~uniintervene_trl.modules.load_proxy_value`) and writes the quality report of Appendix
 "Value Function Quality" on the validation split: ``<out>/quality.json`` (mean value on
@@ -28,14 +28,10 @@ import numpy as np  # noqa: E402
 
 from uniintervene_trl._keys import OBS_MODES  # noqa: E402
 from uniintervene_trl.data import RolloutDataset  # noqa: E402
+from uniintervene_trl.metrics import episode_values, value_quality  # noqa: E402
 from uniintervene_trl.modules import save_proxy_value  # noqa: E402
-from uniintervene_trl.objectives import (  # noqa: E402
-    ProxyValueLossConfig,
-    ProxyValueTrainConfig,
-    episode_values,
-    train_proxy_value,
-    value_quality,
-)
+from uniintervene_trl.objectives import ProxyValueLossConfig  # noqa: E402
+from uniintervene_trl.trainers.value import ProxyValueTrainConfig, train_proxy_value  # noqa: E402
 
 
 def plot_overlay(episodes: list[dict], path: str, title: str = "", grid: int = 50) -> None:

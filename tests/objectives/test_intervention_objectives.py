@@ -10,6 +10,7 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDict
 
+from uniintervene_trl.data.critic_targets import TargetConfig, prepare_intervention_data
 from uniintervene_trl.data.labels import (
     MiningConfig,
     mine_trigger_labels,
@@ -33,14 +34,14 @@ from uniintervene_trl.modules.value import ProxyValue
 from uniintervene_trl.objectives.intervention import (
     InterventionLoss,
     InterventionLossConfig,
-    InterventionTrainConfig,
-    TargetConfig,
-    evaluate_intervention,
     normalized_mse,
-    prepare_intervention_data,
-    train_intervention,
 )
 from uniintervene_trl.objectives.losses import binary_focal_loss
+from uniintervene_trl.trainers.intervention import (
+    InterventionTrainConfig,
+    evaluate_intervention,
+    train_intervention,
+)
 
 
 # ------------------------------------------------------------------------------ losses

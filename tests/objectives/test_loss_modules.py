@@ -9,24 +9,21 @@ import torch
 from tensordict import TensorDict
 from torchrl.objectives import LossModule
 
+from uniintervene_trl.data.critic_targets import prepare_intervention_data
 from uniintervene_trl.data.rollouts import RolloutDataset, SplitConfig, _toy_episodes
+from uniintervene_trl.metrics.value import episode_values
 from uniintervene_trl.modules.intervention import (
     InterventionConfig,
     InterventionNet,
     make_intervention_module,
 )
 from uniintervene_trl.modules.value import ProxyValue, make_proxy_value_module
-from uniintervene_trl.objectives.intervention import (
-    InterventionLoss,
+from uniintervene_trl.objectives.intervention import InterventionLoss
+from uniintervene_trl.objectives.proxy_value import ProxyValueLoss, ProxyValueLossConfig
+from uniintervene_trl.trainers.intervention import (
     InterventionTrainConfig,
     evaluate_intervention,
-    prepare_intervention_data,
     train_intervention,
-)
-from uniintervene_trl.objectives.proxy_value import (
-    ProxyValueLoss,
-    ProxyValueLossConfig,
-    episode_values,
 )
 
 B, N = 6, 3

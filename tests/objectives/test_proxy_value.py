@@ -13,18 +13,11 @@ from tensordict import TensorDict
 from torch import nn
 
 from uniintervene_trl.data.rollouts import RolloutDataset, SplitConfig
+from uniintervene_trl.data.value_batches import CANDIDATES_KEY, make_value_batch
+from uniintervene_trl.metrics import episode_values, spearman, value_quality
 from uniintervene_trl.modules import ProxyValue
-from uniintervene_trl.objectives import (
-    CANDIDATES_KEY,
-    ProxyValueLoss,
-    ProxyValueLossConfig,
-    ProxyValueTrainConfig,
-    episode_values,
-    make_value_batch,
-    spearman,
-    train_proxy_value,
-    value_quality,
-)
+from uniintervene_trl.objectives import ProxyValueLoss, ProxyValueLossConfig
+from uniintervene_trl.trainers.value import ProxyValueTrainConfig, train_proxy_value
 
 # loss terms carry gradients; the tests read them as floats
 pytestmark = pytest.mark.filterwarnings("ignore:Converting a tensor with requires_grad")
