@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -172,16 +173,101 @@ def test_expert_eval_and_demo(workdir):
     assert os.path.isfile(os.path.join(workdir, "demo", "RAMInsertion.png"))
 
 
+# reset seeds of the chain's 12 Reach rollouts: the hash split puts 7 / 3 / 2 of them in train / val / test,
+# each split with a success and a failure, so the value's quality report and the detector's metrics are numbers
+ROLLOUT_SEED = 2_000_627
+
+
 def test_rollouts_value_intervention_chain(workdir):
-    out = _run("collect_rollouts.py", "--task", "Reach", "--episodes", "12", "--out", "rollouts/Reach", cwd=workdir)
-    assert "episodes" in out.lower()
-    _run("train_value.py", "--rollouts", "rollouts/Reach", "--out", "value/Reach", "--max-epochs", "2", cwd=workdir)
-    assert os.path.isfile(os.path.join(workdir, "value", "Reach", "quality.json"))
-    assert os.path.isfile(os.path.join(workdir, "value", "Reach", "value_overlay.png"))
+    from uniintervene_trl.data import RolloutDataset
+    from uniintervene_trl.modules import load_intervention, load_proxy_value
+
+    out = _run("collect_rollouts.py", "--task", "Reach", "--episodes", "12", "--seed", str(ROLLOUT_SEED),
+               "--out", "rollouts/Reach", cwd=workdir)
+    log = os.path.join(workdir, "rollouts", "Reach")
+    collected = json.loads(out.strip().splitlines()[-1])
+    assert (collected["task"], collected["episodes"]) == ("Reach", 12) and 0 < collected["successes"] < 12
+    assert sorted(os.listdir(os.path.join(log, "episodes"))) == [f"ep_{i:06d}" for i in range(12)] + ["index.jsonl"]
+    with open(os.path.join(log, "rollout_config.jsonl")) as f:
+        [run_cfg] = [json.loads(line) for line in f]
+    assert (run_cfg["task"], run_cfg["seed"], run_cfg["num_episodes"]) == ("Reach", ROLLOUT_SEED, 12)
+    summary = RolloutDataset([log]).summary()
+    assert sum(summary[s]["episodes"] for s in summary) == 12
+    assert sum(summary[s]["successes"] for s in summary) == collected["successes"]
+    assert sum(summary[s]["transitions"] for s in summary) == collected["steps"]
+    for split in ("train", "val", "test"):  # what ROLLOUT_SEED was chosen for
+        assert summary[split]["successes"] >= 1 and summary[split]["failures"] >= 1, (split, summary)
+
+    # the proxy value: the artifact, its history, the overlay and the quality report on the val split
+    out = _run("train_value.py", "--rollouts", "rollouts/Reach", "--out", "value/Reach", "--max-epochs", "2",
+               cwd=workdir)
+    value_dir = os.path.join(workdir, "value", "Reach")
+    assert sorted(os.listdir(value_dir)) == ["history.json", "quality.json", "value", "value_overlay.png"]
+    assert os.path.getsize(os.path.join(value_dir, "value_overlay.png")) > 1000
+    quality = _records(os.path.join(value_dir, "quality.json"))
+    assert json.loads(out) == quality  # the report is also the recipe's stdout
+    assert set(quality) == {"episodes_success", "episodes_failure", "mean_value_success", "mean_value_failure",
+                            "separation", "head_disagreement", "spearman_progress", "spearman_progress_success",
+                            "spearman_per_episode", "final_value_success", "final_value_failure",
+                            "progress_separation", "final_separation", "tasks", "train_seconds", "epochs",
+                            "val_episodes"}
+    assert quality["tasks"] == ["Reach"] and quality["epochs"] == 2 and quality["train_seconds"] > 0
+    assert (quality["episodes_success"], quality["episodes_failure"]) == (summary["val"]["successes"],
+                                                                          summary["val"]["failures"])
+    assert quality["val_episodes"] == summary["val"]["episodes"]
+    for key in ("mean_value_success", "mean_value_failure", "final_value_success", "final_value_failure"):
+        assert 0.0 <= quality[key] <= 1.0, key  # sigmoid value heads (the default)
+    for key in ("spearman_progress", "spearman_progress_success", "spearman_per_episode"):
+        assert -1.0 <= quality[key] <= 1.0, key
+    assert 0.0 <= quality["head_disagreement"] <= 1.0 and -1.0 <= quality["progress_separation"] <= 1.0
+    assert quality["separation"] == pytest.approx(quality["mean_value_success"] - quality["mean_value_failure"])
+    assert quality["final_separation"] == pytest.approx(quality["final_value_success"]
+                                                        - quality["final_value_failure"])
+    history = _records(os.path.join(value_dir, "history.json"))
+    assert [h["epoch"] for h in history] == [0, 1]
+    assert all(math.isfinite(h["train_loss"]) and math.isfinite(h["val_loss"]) for h in history)
+    value_net, value_meta = load_proxy_value(os.path.join(value_dir, "value"))
+    assert value_net.hparams["obs_mode"] == "state" and value_meta["summary"] == summary
+    assert value_meta["tasks"] == ["Reach"] and value_meta["epochs"] == 2
+
+    # the intervention module: one variant folder (weights + config) and metrics.json over all splits
     _run("train_intervention.py", "--rollouts", "rollouts/Reach", "--value", "value/Reach/value",
          "--out", "intervention/Reach", "--epochs", "2", cwd=workdir)
-    produced = os.listdir(os.path.join(workdir, "intervention", "Reach"))
-    assert produced, "train_intervention wrote nothing"
+    out_dir = os.path.join(workdir, "intervention", "Reach")
+    assert sorted(os.listdir(out_dir)) == ["full", "metrics.json"]
+    assert sorted(os.listdir(os.path.join(out_dir, "full"))) == ["config.json", "weights.pt"]
+    metrics = _records(os.path.join(out_dir, "metrics.json"))
+    assert {"rollouts", "value", "train", "targets", "prep_seconds", "labels", "variants"} <= set(metrics)
+    assert metrics["train"]["epochs"] == 2 and list(metrics["variants"]) == ["full"]
+    assert set(metrics["labels"]) == {"train", "val", "test"}
+    for split, labels in metrics["labels"].items():
+        stats = labels["statistics"]
+        assert (stats["episodes"], stats["steps"]) == (summary[split]["episodes"], summary[split]["transitions"])
+        for key in ("positive_rate", "episode_positive_rate", "decline_rate", "plateau_rate", "drop_rate"):
+            assert 0.0 <= stats[key] <= 1.0, (split, key)
+        assert 0.0 <= labels["true_stagnation_rate"] <= 1.0
+        for agreement in ("agreement", "agreement_tol2"):
+            assert all(0.0 <= labels[agreement][k] <= 1.0 for k in ("precision", "recall", "f1")), (split, agreement)
+    full = metrics["variants"]["full"]
+    assert len(full["history"]) == 2 and full["train_seconds"] > 0
+    assert set(full["f1_by_score"]) == {"risk", "trigger"}
+    assert full["f1_by_score"][full["chosen_score"]] == max(full["f1_by_score"].values())  # the better F1 is kept
+    for split in ("val", "test"):
+        ev = full[split]
+        assert ev["steps"] == summary[split]["transitions"] and ev["chosen_score"] == full["chosen_score"]
+        assert ev["positive_rate"] == pytest.approx(metrics["labels"][split]["statistics"]["positive_rate"])
+        assert ev["losses"] and all(math.isfinite(v) and v >= 0.0 for v in ev["losses"].values()), ev["losses"]
+        assert math.isfinite(ev["q_loss"]) and ev["q_loss"] >= 0.0
+        for name, score in ev["scores"].items():
+            assert all(0.0 <= score[k] <= 1.0 for k in ("precision", "recall", "f1", "auroc")), (split, name)
+            assert 0 < score["positives"] <= ev["steps"] and 0 <= score["predicted"] <= ev["steps"]
+            assert 0.0 <= score["timing"]["detection_rate"] <= 1.0
+    assert {k: full["val"]["scores"][k]["f1"] for k in full["f1_by_score"]} == full["f1_by_score"]
+    net, extra = load_intervention(os.path.join(out_dir, "full"))
+    assert net.config.score == full["chosen_score"] and net.config.obs_mode == "state"
+    assert net.config.latent_dim == value_net.encoder.out_features and net.config.action_dim == 7
+    assert extra["metrics"] == {"val": full["val"], "test": full["test"]}
+    assert extra["value_artifact"] == os.path.join(value_dir, "value")
 
 
 def test_upgrade_episodes_refuses_a_current_layout_log(workdir):
