@@ -37,8 +37,6 @@ keys of the obs mode (``observation``; or ``pixels_scene``, ``pixels_wrist``,
 
 from __future__ import annotations
 
-import json
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
@@ -49,7 +47,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from .._keys import ACTION_KEY, INSTRUCTION_KEY, NUM_CAMERAS, OBS_MODES, ObsMode, obs_keys
-from .._utils import atomic_dir
+from ._artifacts import CONFIG_FILE, WEIGHTS_FILE, ArtifactMessages, load_artifact, save_artifact  # noqa: F401 (file names kept importable here)
 from .encoders import PixelStateEncoder, mlp
 
 __all__ = [
@@ -81,8 +79,13 @@ INTERVENTION_OUT_KEYS: dict[str, NestedKey] = {
     "score": "intervention_score",
 }
 
-WEIGHTS_FILE = "weights.pt"
-CONFIG_FILE = "config.json"
+_FORMAT = "uniintervene_trl.intervention/1"
+_MESSAGES = ArtifactMessages(
+    missing="intervention artifact {path!r} lacks {file}",
+    bad_config="corrupt intervention artifact {path!r}: bad {file} ({error})",
+    bad_weights="corrupt intervention artifact {path!r}: unreadable {file} ({error})",
+    mismatch="corrupt intervention artifact {path!r}: weights do not match the config ({error})",
+)
 
 
 @dataclass(frozen=True)
@@ -357,22 +360,15 @@ def save_intervention(net: InterventionNet, path: str, extra: Mapping[str, Any] 
         ``path``.
 
     Examples:
-        >>> import tempfile
+        >>> import os, tempfile
         >>> net = InterventionNet(InterventionConfig(state_dim=3, hidden=(8,), latent_dim=4, head_hidden=4))
         >>> d = save_intervention(net, os.path.join(tempfile.mkdtemp(), "critic"), {"note": "x"})
         >>> loaded, extra = load_intervention(d)
         >>> extra["note"], loaded.config == net.config
         ('x', True)
     """
-    path = os.path.abspath(os.fspath(path))
-    with atomic_dir(path) as tmp:
-        state = {k: v.detach().cpu().clone() for k, v in net.state_dict().items()}
-        torch.save(state, os.path.join(tmp, WEIGHTS_FILE))
-        meta = {"format": "uniintervene_trl.intervention/1", "config": net.config.to_dict(),
-                "extra": dict(extra or {})}
-        with open(os.path.join(tmp, CONFIG_FILE), "w") as f:
-            json.dump(meta, f, indent=2)
-    return path
+    meta = {"format": _FORMAT, "config": net.config.to_dict(), "extra": dict(extra or {})}
+    return save_artifact(path, net.state_dict(), meta, json_default=None)
 
 
 def load_intervention(path: str, map_location: str | torch.device = "cpu") -> tuple[InterventionNet, dict]:
@@ -380,31 +376,13 @@ def load_intervention(path: str, map_location: str | torch.device = "cpu") -> tu
 
     Raises:
         FileNotFoundError: ``path`` or one of its files is missing.
-        ValueError: the artifact is corrupt (unreadable config or weights, or weights that
-            do not match the stored architecture).
+        ValueError: the artifact is corrupt (unreadable config or weights, another format
+            tag, or weights that do not match the stored architecture).
 
     Returns:
         ``(net, extra)``, the net in eval mode.
     """
-    path = os.fspath(path)
-    cfg_path, w_path = os.path.join(path, CONFIG_FILE), os.path.join(path, WEIGHTS_FILE)
-    for p in (cfg_path, w_path):
-        if not os.path.isfile(p):
-            raise FileNotFoundError(f"intervention artifact {path!r} lacks {os.path.basename(p)}")
-    try:
-        with open(cfg_path) as f:
-            meta = json.load(f)
-        config = InterventionConfig(**meta["config"])
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"corrupt intervention artifact {path!r}: bad {CONFIG_FILE} ({e})") from e
-    try:
-        state = torch.load(w_path, map_location=map_location, weights_only=True)
-    except Exception as e:  # torch raises several kinds on a truncated / foreign file
-        raise ValueError(f"corrupt intervention artifact {path!r}: unreadable {WEIGHTS_FILE} ({e})") from e
-    net = InterventionNet(config)
-    try:
-        net.load_state_dict(state)
-    except (RuntimeError, TypeError, AttributeError) as e:
-        raise ValueError(f"corrupt intervention artifact {path!r}: weights do not match the config ({e})") from e
+    net, meta = load_artifact(path, _FORMAT, lambda meta: InterventionNet(InterventionConfig(**meta["config"])),
+                              messages=_MESSAGES, map_location=map_location)
     return net.eval(), dict(meta.get("extra", {}))
 

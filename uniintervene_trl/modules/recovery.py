@@ -46,7 +46,6 @@ Artifacts: :func:`save_recovery_policy` / :func:`load_recovery_policy` (``weight
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 from collections.abc import Mapping, Sequence
@@ -69,7 +68,7 @@ from .._keys import (
     RECOVERY_LOGITS_KEY,
     RECOVERY_TOKENS_KEY,
 )
-from .._utils import atomic_dir
+from ._artifacts import CONFIG_FILE, ArtifactMessages, load_artifact, save_artifact
 from .encoders import mlp
 
 __all__ = [
@@ -90,8 +89,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _FORMAT = "uniintervene_trl.recovery_policy/1"
-_WEIGHTS = "weights.pt"
-_CONFIG = "config.json"
+_MESSAGES = ArtifactMessages.named("recovery-policy")
 
 
 # ------------------------------------------------------------------------------ token layout
@@ -680,18 +678,11 @@ def save_recovery_policy(policy: RecoveryPolicy, path: str | os.PathLike,
         >>> meta["task"], pi.config == cfg
         ('Reach', True)
     """
-    path = os.path.abspath(os.fspath(path))
     meta = dict(config or {})
     if "model" in meta:
         raise ValueError("config key 'model' is reserved for the policy's RecoveryPolicyConfig")
     meta.update({"format": _FORMAT, "model": policy.config.to_dict()})
-    text = json.dumps(meta, indent=2, default=str)
-    with atomic_dir(path) as tmp:
-        state = {k: v.detach().cpu() for k, v in policy.state_dict().items()}
-        torch.save(state, os.path.join(tmp, _WEIGHTS))
-        with open(os.path.join(tmp, _CONFIG), "w") as f:
-            f.write(text)
-    return path
+    return save_artifact(path, policy.state_dict(), meta)
 
 
 def load_recovery_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu"
@@ -709,21 +700,12 @@ def load_recovery_policy(path: str | os.PathLike, map_location: str | torch.devi
         ...
         FileNotFoundError: no recovery-policy artifact at /nonexistent/rec (missing config.json)
     """
-    path = os.fspath(path)
-    for name in (_CONFIG, _WEIGHTS):
-        if not os.path.isfile(os.path.join(path, name)):
-            raise FileNotFoundError(f"no recovery-policy artifact at {path} (missing {name})")
-    try:
-        with open(os.path.join(path, _CONFIG)) as f:
-            config = json.load(f)
-        if not isinstance(config, dict) or config.get("format") != _FORMAT or not isinstance(config.get("model"), dict):
-            raise ValueError(f"config.json is not a {_FORMAT} config")
-        policy = RecoveryPolicy(RecoveryPolicyConfig(**config["model"]))
-    except (ValueError, TypeError, KeyError) as e:
-        raise ValueError(f"corrupt recovery-policy artifact at {path}: bad {_CONFIG} ({e})") from e
-    try:
-        state = torch.load(os.path.join(path, _WEIGHTS), map_location=map_location, weights_only=True)
-        policy.load_state_dict(state)
-    except Exception as e:  # noqa: BLE001 - any unpickling / shape error means a corrupt artifact
-        raise ValueError(f"corrupt recovery-policy artifact at {path}: bad {_WEIGHTS} ({e})") from e
+    policy, config = load_artifact(path, _FORMAT, _build, messages=_MESSAGES, map_location=map_location)
     return policy.to(map_location).eval(), config
+
+
+def _build(config: dict) -> RecoveryPolicy:
+    """The (untrained) policy of a recovery-policy ``config.json``."""
+    if not isinstance(config.get("model"), dict):
+        raise ValueError(f"{CONFIG_FILE} is not a {_FORMAT} config")
+    return RecoveryPolicy(RecoveryPolicyConfig(**config["model"]))

@@ -15,12 +15,12 @@ words' vectors are averaged and L2-normalized), identical across processes and m
 
 Artifacts (:func:`save_proxy_value` / :func:`load_proxy_value`) are folders with
 ``weights.pt`` (the state dict, loaded with ``weights_only=True``) and ``config.json`` (the
-constructor arguments under ``"model"`` plus the caller's training config).
+constructor arguments under ``"model"`` plus the caller's training config), written and read by
+the shared :mod:`~uniintervene_trl.modules._artifacts` helpers.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import zlib
@@ -33,7 +33,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from .._keys import INSTRUCTION_KEY, NUM_CAMERAS, OBS_MODES, ObsMode, obs_keys
-from .._utils import atomic_dir
+from ._artifacts import CONFIG_FILE, ArtifactMessages, load_artifact, save_artifact
 from .encoders import PixelStateEncoder, mlp
 
 __all__ = [
@@ -49,8 +49,7 @@ __all__ = [
 ]
 
 _FORMAT = "uniintervene_trl.proxy_value/1"
-_WEIGHTS = "weights.pt"
-_CONFIG = "config.json"
+_MESSAGES = ArtifactMessages.named("proxy-value")
 
 
 class InstructionEmbedding(nn.Module):
@@ -288,18 +287,11 @@ def save_proxy_value(net: ProxyValue, path: str | os.PathLike, config: Mapping[s
         >>> cfg["task"], cfg["model"]["latent_dim"]
         ('Reach', 8)
     """
-    path = os.path.abspath(os.fspath(path))
     meta = dict(config or {})
     if "model" in meta:
         raise ValueError("config key 'model' is reserved for the constructor arguments")
     meta.update({"format": _FORMAT, "model": dict(net.hparams)})
-    text = json.dumps(meta, indent=2, default=str)
-    with atomic_dir(path) as tmp:
-        state = {k: v.detach().cpu() for k, v in net.state_dict().items()}
-        torch.save(state, os.path.join(tmp, _WEIGHTS))
-        with open(os.path.join(tmp, _CONFIG), "w") as f:
-            f.write(text)
-    return path
+    return save_artifact(path, net.state_dict(), meta)
 
 
 def load_proxy_value(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> tuple[ProxyValue, dict]:
@@ -319,21 +311,12 @@ def load_proxy_value(path: str | os.PathLike, map_location: str | torch.device =
         ...
         FileNotFoundError: no proxy-value artifact at /nonexistent/value (missing config.json)
     """
-    path = os.fspath(path)
-    for name in (_CONFIG, _WEIGHTS):
-        if not os.path.isfile(os.path.join(path, name)):
-            raise FileNotFoundError(f"no proxy-value artifact at {path} (missing {name})")
-    try:
-        with open(os.path.join(path, _CONFIG)) as f:
-            config = json.load(f)
-        if not isinstance(config, dict) or config.get("format") != _FORMAT or "model" not in config:
-            raise ValueError(f"config.json is not a {_FORMAT} config")
-        net = ProxyValue(**config["model"])
-    except (ValueError, TypeError, KeyError) as e:
-        raise ValueError(f"corrupt proxy-value artifact at {path}: bad {_CONFIG} ({e})") from e
-    try:
-        state = torch.load(os.path.join(path, _WEIGHTS), map_location=map_location, weights_only=True)
-        net.load_state_dict(state)
-    except Exception as e:  # noqa: BLE001 - any unpickling / shape error means a corrupt artifact
-        raise ValueError(f"corrupt proxy-value artifact at {path}: bad {_WEIGHTS} ({e})") from e
+    net, config = load_artifact(path, _FORMAT, _build, messages=_MESSAGES, map_location=map_location)
     return net.eval(), config
+
+
+def _build(config: dict) -> ProxyValue:
+    """The (untrained) network of a proxy-value ``config.json``."""
+    if "model" not in config:
+        raise ValueError(f"{CONFIG_FILE} is not a {_FORMAT} config")
+    return ProxyValue(**config["model"])
