@@ -31,13 +31,33 @@ def _records(path):
         return json.load(f)
 
 
+def _episode_log(path, n):
+    """The ``index.jsonl`` records of an episode log that must hold exactly ``n`` episodes."""
+    assert sorted(os.listdir(path)) == [f"ep_{i:06d}" for i in range(n)] + ["index.jsonl"]
+    with open(os.path.join(path, "index.jsonl")) as f:
+        index = [json.loads(line) for line in f]
+    assert [e["episode"] for e in index] == list(range(n))
+    return index
+
+
+def _thirds(index):
+    """IR per third of the episodes (as ``HILTrainer.summary`` cuts them)."""
+    n = len(index)
+    parts = [index[i * n // 3:(i + 1) * n // 3] for i in range(3)] if n >= 3 else [index] * 3
+    return [sum(e["human_steps"] for e in t) / max(sum(e["length"] for e in t), 1) for t in parts]
+
+
 def test_demos_bc_hil_evaluate_table(workdir):
     from uniintervene_trl.results import RUN_FIELDS, git_commit, load_runs
 
     task = "RAMInsertion"  # the shortest expert episodes
     results = os.path.join(workdir, "results", "runs.json")  # never the repo's docs/results
     out = _run("collect_demos.py", "--task", task, "--num", "3", "--out", "runs/demos", cwd=workdir)
-    assert "3 demos" in out
+    demos = _episode_log(os.path.join(workdir, "runs", "demos", task, "episodes"), 3)
+    assert all(d["task"] == task and d["success"] and d["demo"] for d in demos)
+    assert all(d["human_steps"] == d["length"] > 0 for d in demos)  # the expert drives every step
+    n_demo = sum(d["length"] for d in demos)
+    assert f"{task}: 3 demos, {n_demo} transitions" in out
     # refuses to overwrite existing demos
     env = dict(os.environ, MUJOCO_GL="egl")
     again = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "collect_demos.py"), "--task", task,
@@ -45,8 +65,15 @@ def test_demos_bc_hil_evaluate_table(workdir):
     assert again.returncode != 0 and "already holds demos" in again.stderr
     out = _run("train_bc.py", "--task", task, "--demos", "runs/demos", "--out", "runs/bc", "--seeds", "0",
                "--steps", "100", "--eval-episodes", "2", "--results", results, cwd=workdir)
-    assert "SR" in out
+    bc_dir = os.path.join(workdir, "runs", "bc", task, "seed_0")
+    assert sorted(os.listdir(bc_dir)) == ["actor.pt", "results.json"]
+    bc_res = _records(os.path.join(bc_dir, "results.json"))
+    assert (bc_res["task"], bc_res["method"], bc_res["seed"], bc_res["ir"]) == (task, "bc", 0, None)
+    assert bc_res["final_eval"]["episodes"] == 2 and bc_res["demo_transitions"] == n_demo
+    assert bc_res["bc_loss"] and all(math.isfinite(v) for v in bc_res["bc_loss"])
+    assert f"{task} seed 0: SR {bc_res['final_eval']['success_rate']:.0%}" in out
     [bc] = _records(results)
+    assert bc["sr"] == bc_res["final_eval"]["success_rate"]
     assert set(RUN_FIELDS) <= set(bc)
     assert (bc["method"], bc["task"], bc["seed"], bc["steps"], bc["steps_unit"]) == ("bc", task, 0, 100, "gradient_steps")
     assert bc["sr"] in (0.0, 0.5, 1.0) and bc["ir"] is None and bc["ir_thirds"] is None and bc["training_success"] is None
@@ -57,11 +84,24 @@ def test_demos_bc_hil_evaluate_table(workdir):
                "--out", "runs", "--eval-episodes", "2", "--checkpoint-every", "100", "--batch-size", "32",
                "--gamma", "0.95", "--demo-fraction", "0.25", "--operator", '{"patience": 6}',
                "--results", results, cwd=workdir)
-    assert "IR" in out and "appended run 2" in out
+    assert "appended run 2" in out
     run = os.path.join(workdir, "runs", "hil_serl", task, "seed_0")
+    assert {"checkpoints", "config.json", "episodes", "logs", "results.json"} <= set(os.listdir(run))
+    assert os.path.isfile(os.path.join(run, "checkpoints", "latest", "COMPLETE"))
     with open(os.path.join(run, "results.json")) as f:
         res = json.load(f)
     assert res["env_steps"] >= 200 and 0.0 <= res["ir"] <= 1.0
+    # the summary's numbers are the episode log's: whole episodes, the operator's steps, IR and its thirds
+    log = _episode_log(os.path.join(run, "episodes"), res["episodes"])
+    assert sum(e["length"] for e in log) == res["env_steps"] and log[-1]["env_step"] == res["env_steps"]
+    assert sum(e["human_steps"] for e in log) == res["human_steps"] > 0  # patience 6: the operator takes over
+    assert res["ir"] == pytest.approx(res["human_steps"] / res["env_steps"])
+    assert res["ir_thirds"] == pytest.approx(_thirds(log))
+    assert res["train_success"] == pytest.approx(sum(e["success"] for e in log) / len(log))
+    final = res["final_eval"]
+    assert final["episodes"] == 2 and final["env_step"] == res["env_steps"] and res["evals"][-1] == final
+    assert 0.0 <= final["success_rate"] <= 1.0 and 0 < final["mean_length"] <= 100  # RAMInsertion's horizon
+    assert f"{task} seed 0: SR {final['success_rate']:.0%}  IR {res['ir']:.1%}" in out
     with open(os.path.join(run, "config.json")) as f:
         cfg = json.load(f)
     assert cfg["sac"]["gamma"] == 0.95 and cfg["sac"]["batch_size"] == 32 and cfg["demo_fraction"] == 0.25
@@ -79,7 +119,9 @@ def test_demos_bc_hil_evaluate_table(workdir):
     assert hil["evals"] == [{"env_step": res["env_steps"], "sr": hil["sr"]}] and hil["run_dir"] == os.path.join(
         "runs", "hil_serl", task, "seed_0")
     out = _run("evaluate.py", run, "--episodes", "2", cwd=workdir)
-    assert json.loads(out.strip().splitlines()[-1])["episodes"] == 2
+    ev = json.loads(out.strip().splitlines()[-1])
+    assert ev["episodes"] == 2 and ev["success_rate"] in (0.0, 0.5, 1.0) and 0 < ev["mean_length"] <= 100
+    assert {"success_rate", "mean_length", "episodes"} <= set(ev)
     diag = json.loads(_run("diagnose_run.py", run, "--demos", "runs/demos", cwd=workdir).strip().splitlines()[-1])
     assert 0.0 <= diag["ranking"] <= 1.0 and diag["task"] == task
     assert 0.0 < diag["return_start"] <= 1.0  # the 3 demos succeed: gamma^(T-1)
@@ -91,8 +133,13 @@ def test_demos_bc_hil_evaluate_table(workdir):
     out = _run("make_table.py", "--results", results, "--runs", "runs", "--out", "runs/table1.md",
                "--curves", "runs/curves", "--readme", readme, cwd=workdir)
     sr = f"{100 * hil['sr']:.0f}*"
-    assert f"| HIL-SERL | -- / 90 | -- / 28.7 | -- / 60 | -- / 30.2 | {sr} / 85 | {100 * hil['ir']:.1f} / 32.3 |" in out
-    assert f"| BC (pi0.5-SFT row) | -- / 95 | -- / -- | -- / 30 | -- / -- | {100 * bc['sr']:.0f}* / 10 |" in out
+    hil_row = f"| HIL-SERL | -- / 90 | -- / 28.7 | -- / 60 | -- / 30.2 | {sr} / 85 | {100 * hil['ir']:.1f} / 32.3 |"
+    bc_row = f"| BC (pi0.5-SFT row) | -- / 95 | -- / -- | -- / 30 | -- / -- | {100 * bc['sr']:.0f}* / 10 |"
+    assert hil_row in out and bc_row in out
+    with open(os.path.join(workdir, "runs", "table1.md")) as f:  # --out: the same tables in a file
+        table = f.read()
+    assert table.startswith("| Method |") and hil_row in table and bc_row in table
+    assert f"| {task} | 0 | {hil['steps']} | {100 * hil['sr']:.0f} |" in table and "2 runs" in table
     with open(readme) as f:
         doc = f.read()
     assert "OLD TEXT" not in doc and doc.startswith("# r\n<!-- table1:begin -->\n| Method |") and "\nmid\n" in doc
@@ -157,20 +204,35 @@ def test_train_hil_with_two_collector_workers(workdir):
     out = _run("train_hil.py", "--task", "RAMInsertion", "--seeds", "0", "--steps", "60", "--demos", "", "--out", "runs_mp",
                "--eval-episodes", "1", "--checkpoint-every", "0", "--batch-size", "16", "--num-workers", "2",
                "--worker-frames", "10", "--env-kwargs", '{"max_episode_steps": 20}', "--results", "", cwd=workdir)
-    assert "IR" in out
-    with open(os.path.join(workdir, "runs_mp", "hil_serl", "RAMInsertion", "seed_0", "results.json")) as f:
+    run = os.path.join(workdir, "runs_mp", "hil_serl", "RAMInsertion", "seed_0")
+    with open(os.path.join(run, "results.json")) as f:
         res = json.load(f)
     assert res["env_steps"] >= 60 and res["env_steps"] % 20 == 0  # whole 20-step episodes only
+    log = _episode_log(os.path.join(run, "episodes"), res["episodes"])
+    assert [e["length"] for e in log] == [20] * res["episodes"] == [20] * (res["env_steps"] // 20)
+    assert res["human_steps"] == sum(e["human_steps"] for e in log) and res["ir"] == pytest.approx(
+        res["human_steps"] / res["env_steps"])
+    assert res["final_eval"]["episodes"] == 1 and 0.0 <= res["final_eval"]["success_rate"] <= 1.0
+    assert f"RAMInsertion seed 0: SR {res['final_eval']['success_rate']:.0%}  IR {res['ir']:.1%}" in out
     assert not os.path.exists(os.path.join(workdir, "docs"))  # --results '': no record written
 
 
 def test_expert_eval_and_demo(workdir):
-    out = _run("expert_eval.py", "--task", "RAMInsertion", "--seeds", "3", cwd=workdir)
-    assert '"success_rate": 1.0' in out
+    from PIL import Image
+
+    out = _run("expert_eval.py", "--task", "RAMInsertion", "--seeds", "3", "--out", "expert.json", cwd=workdir)
+    [line] = [ln for ln in out.splitlines() if ln.startswith("RAMInsertion ")]
+    summary = json.loads(line.removeprefix("RAMInsertion "))
+    assert _records(os.path.join(workdir, "expert.json")) == {"RAMInsertion": summary}
+    assert (summary["episodes"], summary["success_rate"], summary["failed_seeds"], summary["sim_errors"]) == (3, 1.0, [], 0)
+    assert summary["mean_final_progress"] == pytest.approx(1.0) and 0 < summary["mean_steps"] < 100
     out = _run("demo.py", "--task", "RAMInsertion", "--seeds", "1", "--image-size", "64", "--out", "demo", cwd=workdir)
-    assert "RAMInsertion" in out
+    [row] = [ln.split() for ln in out.splitlines() if ln.startswith("RAMInsertion")]
+    assert row[1] == "100%" and float(row[3]) == pytest.approx(1.0, abs=0.005)  # success, mean steps, progress
+    assert sorted(os.listdir(os.path.join(workdir, "demo"))) == ["RAMInsertion.png", "demo.rrd"]
     assert os.path.getsize(os.path.join(workdir, "demo", "demo.rrd")) > 1000
-    assert os.path.isfile(os.path.join(workdir, "demo", "RAMInsertion.png"))
+    with Image.open(os.path.join(workdir, "demo", "RAMInsertion.png")) as im:  # reset / mid / end x scene | wrist
+        assert im.size == (2 * 64, 3 * 64) and im.mode == "RGB"
 
 
 # reset seeds of the chain's 12 Reach rollouts: the hash split puts 7 / 3 / 2 of them in train / val / test,
