@@ -1,4 +1,4 @@
-"""Networks as TensorDict modules: encoders, SAC actor/critic."""
+"""Networks as TensorDict modules: encoders, SAC actor/critic, the proxy value, the intervention module, the recovery policy."""
 
 from __future__ import annotations
 
@@ -12,15 +12,17 @@ from .intervention import (
     make_intervention_module,
     save_intervention,
 )
-from .recovery import (
-    RecoveryActor,
+from .recovery_actor import RecoveryActor
+from .recovery_policy import (
     RecoveryPolicy,
     RecoveryPolicyConfig,
     load_recovery_policy,
-    pad_token_sequences,
     recovery_in_keys,
-    recovery_vocab_size,
     save_recovery_policy,
+)
+from .recovery_tokens import (
+    pad_token_sequences,
+    recovery_vocab_size,
     special_token_ids,
     strip_token_sequences,
     teacher_forcing_inputs,

@@ -7,7 +7,7 @@ config, loads the weights with ``weights_only=True`` and turns every failure int
 ``FileNotFoundError`` (a file is missing) or a ``ValueError`` (a corrupt artifact) worded by
 the artifact kind's :class:`ArtifactMessages`. The proxy value, the intervention module and
 the recovery policy (:mod:`~uniintervene_trl.modules.value`,
-:mod:`~uniintervene_trl.modules.intervention`, :mod:`~uniintervene_trl.modules.recovery`)
+:mod:`~uniintervene_trl.modules.intervention`, :mod:`~uniintervene_trl.modules.recovery_policy`)
 save and load through these two.
 """
 

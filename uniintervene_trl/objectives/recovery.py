@@ -31,12 +31,9 @@ from .._keys import (
     INSTRUCTION_EMBEDDING_KEY,
     RECOVERY_TOKENS_KEY,
 )
-from ..modules.recovery import (
-    RecoveryActor,
-    RecoveryPolicy,
-    RecoveryPolicyConfig,
-    teacher_forcing_inputs,
-)
+from ..modules.recovery_actor import RecoveryActor
+from ..modules.recovery_policy import RecoveryPolicy, RecoveryPolicyConfig
+from ..modules.recovery_tokens import teacher_forcing_inputs
 
 __all__ = ["RecoveryLoss", "evaluate_recovery_policy", "train_recovery_policy"]
 
@@ -48,7 +45,7 @@ class RecoveryLoss(LossModule):
 
     Reads the observation, the goal (unless the policy has ``goal=False``), the instruction
     embedding (unless ``instruction_dim = 0``) and the target token rows ``[..., L]``
-    (``t_0 ... EOS PAD ...``, :func:`~uniintervene_trl.modules.recovery.pad_token_sequences`);
+    (``t_0 ... EOS PAD ...``, :func:`~uniintervene_trl.modules.recovery_tokens.pad_token_sequences`);
     feeds ``BOS + target[..., :-1]`` and returns a TensorDict with
 
     * ``loss_recovery``: mean cross-entropy over the non-PAD target positions (EOS included);
@@ -63,7 +60,7 @@ class RecoveryLoss(LossModule):
         sequence_accuracy: also report ``sequence_accuracy``.
 
     Examples:
-        >>> from uniintervene_trl.modules.recovery import pad_token_sequences
+        >>> from uniintervene_trl.modules.recovery_tokens import pad_token_sequences
         >>> cfg = RecoveryPolicyConfig(obs_dim=3, goal=False, vocab_size=10, max_len=6, width=16, ff_dim=32,
         ...                            context_hidden=(16,))
         >>> loss = RecoveryLoss(RecoveryPolicy(cfg))
@@ -281,7 +278,7 @@ def train_recovery_policy(td_train: TensorDictBase, td_val: TensorDictBase | Non
         ``seconds``.
 
     Examples:
-        >>> from uniintervene_trl.modules.recovery import pad_token_sequences
+        >>> from uniintervene_trl.modules.recovery_tokens import pad_token_sequences
         >>> tokens, _ = pad_token_sequences([[i % 5, 1] for i in range(32)], vocab_size=5, max_len=4)
         >>> td = TensorDict({"observation": torch.randn(32, 3), "recovery_tokens": tokens}, [32])
         >>> cfg = RecoveryPolicyConfig(obs_dim=3, goal=False, vocab_size=5, max_len=4, width=16, ff_dim=32,

@@ -1,0 +1,422 @@
+"""The recovery policy network ``pi_rec`` (Sec. 3.5, Eq. 8): configuration, model, greedy decoding, artifacts.
+
+:class:`RecoveryPolicyConfig` (the architecture), :func:`recovery_in_keys` (the TensorDict
+keys it reads), :class:`RecoveryPolicy` (context prefix, causal Transformer, per-token head;
+KV-cached greedy :meth:`~RecoveryPolicy.generate`) and :func:`save_recovery_policy` /
+:func:`load_recovery_policy`. The design notes and the latency measurements are in
+:mod:`uniintervene_trl.modules.recovery`; the token layout in
+:mod:`~uniintervene_trl.modules.recovery_tokens`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from tensordict import NestedKey
+from torch import nn
+
+from .._keys import GOAL_OBSERVATION_KEY, GOAL_STATE_KEY, INSTRUCTION_EMBEDDING_KEY, OBSERVATION_KEY
+from ._artifacts import CONFIG_FILE, ArtifactMessages, load_artifact, save_artifact
+from .encoders import mlp
+from .recovery_tokens import special_token_ids
+
+__all__ = [
+    "RecoveryPolicy",
+    "RecoveryPolicyConfig",
+    "load_recovery_policy",
+    "recovery_in_keys",
+    "save_recovery_policy",
+]
+
+_FORMAT = "uniintervene_trl.recovery_policy/1"
+_MESSAGES = ArtifactMessages.named("recovery-policy")
+
+
+# ------------------------------------------------------------------------------ config
+@dataclass(frozen=True)
+class RecoveryPolicyConfig:
+    """Architecture of :class:`RecoveryPolicy` (sim state mode; [U] = our choice).
+
+    Args:
+        obs_dim: dimension of the observation ``o_t``.
+        goal_obs_dim: dimension of the goal observation ``o_g`` (read when ``goal``).
+        goal_state_dim: dimension of the goal proprio state ``s_g`` (read when ``goal``).
+        instruction_dim: instruction-embedding dimension (0: no instruction input).
+        vocab_size: the BPE vocabulary size ``V``; the head has ``V + 3`` classes (see
+            :func:`~uniintervene_trl.modules.recovery_tokens.recovery_vocab_size`).
+        max_len: token positions per chunk, EOS included [U: 32].
+        width: Transformer width [U: 256].
+        layers: Transformer layers [U: 2].
+        heads: attention heads [U: 4].
+        ff_dim: feed-forward width of each layer [U: 512, ``2 * width``: batch-1 decoding is
+            bound by reading the weights; 1024 measured 18 ms instead of 13 ms per 32 tokens].
+        context_hidden: hidden widths of the context MLP [U: (256, 256)].
+        dropout: dropout of the Transformer layers (training only).
+        goal: read the goal ``(o_g, s_g)``; ``False`` is the "w/o Memory Goal" ablation.
+
+    Examples:
+        >>> cfg = RecoveryPolicyConfig(obs_dim=10, goal_obs_dim=10, goal_state_dim=7, vocab_size=100)
+        >>> cfg.to_dict()["width"], RecoveryPolicyConfig(**cfg.to_dict()) == cfg
+        (256, True)
+    """
+
+    obs_dim: int
+    goal_obs_dim: int = 0
+    goal_state_dim: int = 0
+    instruction_dim: int = 0
+    vocab_size: int = 1024
+    max_len: int = 32
+    width: int = 256
+    layers: int = 2
+    heads: int = 4
+    ff_dim: int = 512
+    context_hidden: tuple[int, ...] = (256, 256)
+    dropout: float = 0.0
+    goal: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "context_hidden", tuple(int(h) for h in self.context_hidden))
+        if self.obs_dim < 1:
+            raise ValueError(f"obs_dim must be positive, got {self.obs_dim}")
+        if self.goal and (self.goal_obs_dim < 1 or self.goal_state_dim < 1):
+            raise ValueError("goal=True needs goal_obs_dim >= 1 and goal_state_dim >= 1 "
+                             f"(got {self.goal_obs_dim}, {self.goal_state_dim}); goal=False is the w/o Memory Goal ablation")
+        if self.instruction_dim < 0 or self.vocab_size < 1 or self.max_len < 1 or self.layers < 1:
+            raise ValueError(f"invalid RecoveryPolicyConfig {self}")
+        if self.width % self.heads:
+            raise ValueError(f"width {self.width} must be divisible by heads {self.heads}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serializable constructor arguments."""
+        d = asdict(self)
+        d["context_hidden"] = list(self.context_hidden)
+        return d
+
+
+def recovery_in_keys(goal: bool = True, instruction: bool = False) -> list[NestedKey]:
+    """The TensorDict keys a recovery policy reads, in its input order.
+
+    Examples:
+        >>> recovery_in_keys(goal=True, instruction=True)
+        ['observation', ('recovery_goal', 'observation'), ('recovery_goal', 'state'), 'instruction_embedding']
+        >>> recovery_in_keys(goal=False)
+        ['observation']
+    """
+    keys: list[NestedKey] = [OBSERVATION_KEY]
+    if goal:
+        keys += [GOAL_OBSERVATION_KEY, GOAL_STATE_KEY]
+    if instruction:
+        keys.append(INSTRUCTION_EMBEDDING_KEY)
+    return keys
+
+
+# ------------------------------------------------------------------------------ policy
+class RecoveryPolicy(nn.Module):
+    """``pi_rec(tokens | o_t, g_t, l)``: context MLP, causal Transformer, per-token head (Eq. 8).
+
+    See :mod:`uniintervene_trl.modules.recovery` for the architecture and
+    :mod:`~uniintervene_trl.modules.recovery_tokens` for the token layout. With
+    ``config.goal = False`` the goal arguments are ignored (may be ``None``); with
+    ``instruction_dim = 0`` the instruction is.
+
+    Args:
+        config: the architecture.
+
+    Examples:
+        >>> cfg = RecoveryPolicyConfig(obs_dim=6, goal_obs_dim=6, goal_state_dim=3, vocab_size=20,
+        ...                            max_len=8, width=32, context_hidden=(32,), ff_dim=64)
+        >>> pi = RecoveryPolicy(cfg)
+        >>> obs, g_obs, g_state = torch.zeros(2, 6), torch.zeros(2, 6), torch.zeros(2, 3)
+        >>> from uniintervene_trl.modules.recovery_tokens import pad_token_sequences, teacher_forcing_inputs
+        >>> targets, _ = pad_token_sequences([[1, 2, 3], [4]], vocab_size=20, max_len=8)
+        >>> pi(obs, g_obs, g_state, None, teacher_forcing_inputs(targets, 20)).shape
+        torch.Size([2, 8, 23])
+        >>> pi.generate(obs, g_obs, g_state, None).shape
+        torch.Size([2, 8])
+    """
+
+    def __init__(self, config: RecoveryPolicyConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        self.pad_id, self.bos_id, self.eos_id = special_token_ids(c.vocab_size)
+        self.num_classes = c.vocab_size + 3
+        self.register_buffer("obs_loc", torch.zeros(c.obs_dim))
+        self.register_buffer("obs_scale", torch.ones(c.obs_dim))
+        in_dim = c.obs_dim + c.instruction_dim
+        if c.goal:
+            self.register_buffer("goal_obs_loc", torch.zeros(c.goal_obs_dim))
+            self.register_buffer("goal_obs_scale", torch.ones(c.goal_obs_dim))
+            self.register_buffer("goal_state_loc", torch.zeros(c.goal_state_dim))
+            self.register_buffer("goal_state_scale", torch.ones(c.goal_state_dim))
+            in_dim += c.goal_obs_dim + c.goal_state_dim
+        self.context = mlp(in_dim, c.context_hidden, c.width)
+        self.token_embedding = nn.Embedding(self.num_classes, c.width)
+        self.position_embedding = nn.Parameter(torch.zeros(c.max_len + 1, c.width))
+        layer = nn.TransformerEncoderLayer(c.width, c.heads, c.ff_dim, c.dropout, batch_first=True, norm_first=True)
+        self.decoder = nn.TransformerEncoder(layer, c.layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(c.width)
+        self.head = nn.Linear(c.width, self.num_classes)
+        nn.init.normal_(self.token_embedding.weight, std=0.02)
+        nn.init.normal_(self.position_embedding, std=0.02)
+        n = c.max_len + 1
+        self.register_buffer("causal_mask", torch.full((n, n), float("-inf")).triu(1), persistent=False)
+        banned = torch.zeros(self.num_classes)
+        banned[[self.pad_id, self.bos_id]] = float("-inf")
+        self.register_buffer("banned_logits", banned, persistent=False)
+
+    # ---------------------------------------------------------------- normalization
+    @torch.no_grad()
+    def set_normalization(self, obs: tuple[torch.Tensor, torch.Tensor] | None = None,
+                          goal_obs: tuple[torch.Tensor, torch.Tensor] | None = None,
+                          goal_state: tuple[torch.Tensor, torch.Tensor] | None = None,
+                          min_scale: float = 1e-3) -> None:
+        """Set the standardizations ``(x - loc) / max(scale, min_scale)`` (saved in the state dict).
+
+        Args:
+            obs: ``(loc, scale)`` of ``o_t``.
+            goal_obs: ``(loc, scale)`` of ``o_g`` (ignored when ``goal=False``).
+            goal_state: ``(loc, scale)`` of ``s_g`` (ignored when ``goal=False``).
+            min_scale: floor of the scales.
+        """
+        pairs = {"obs": obs}
+        if self.config.goal:
+            pairs.update(goal_obs=goal_obs, goal_state=goal_state)
+        for name, pair in pairs.items():
+            if pair is None:
+                continue
+            loc_buf, scale_buf = getattr(self, f"{name}_loc"), getattr(self, f"{name}_scale")
+            loc_buf.copy_(torch.as_tensor(pair[0]).reshape(loc_buf.shape))
+            scale_buf.copy_(torch.as_tensor(pair[1]).reshape(scale_buf.shape).clamp_min(min_scale))
+
+    def fit_normalization(self, obs: torch.Tensor, goal_obs: torch.Tensor | None = None,
+                          goal_state: torch.Tensor | None = None, min_scale: float = 1e-3) -> None:
+        """Set the standardizations to the per-dimension mean / std of data ``[..., dim]``."""
+
+        def stats(x: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor] | None:
+            if x is None:
+                return None
+            x = x.detach().reshape(-1, x.shape[-1]).double()
+            return x.mean(0).float(), x.std(0, unbiased=False).float()
+
+        self.set_normalization(stats(obs), stats(goal_obs), stats(goal_state), min_scale=min_scale)
+
+    # ---------------------------------------------------------------- network
+    def encode_context(self, obs: torch.Tensor, goal_obs: torch.Tensor | None = None,
+                       goal_state: torch.Tensor | None = None, instruction: torch.Tensor | None = None
+                       ) -> torch.Tensor:
+        """The context (prefix) vector ``[..., width]`` of the inputs ``[..., dim]``."""
+        c = self.config
+        dtype = self.obs_loc.dtype
+        lead = obs.shape[:-1]
+        parts = [(obs.to(dtype) - self.obs_loc) / self.obs_scale]
+        if c.goal:
+            if goal_obs is None or goal_state is None:
+                raise ValueError("this recovery policy is goal-conditioned (goal=True): pass goal_obs and goal_state")
+            parts.append((goal_obs.to(dtype) - self.goal_obs_loc) / self.goal_obs_scale)
+            parts.append((goal_state.to(dtype) - self.goal_state_loc) / self.goal_state_scale)
+        if c.instruction_dim:
+            if instruction is None:
+                raise ValueError(f"instruction_dim={c.instruction_dim}: pass the instruction embedding")
+            parts.append(instruction.to(dtype).expand(*lead, c.instruction_dim))
+        parts = [p.expand(*lead, p.shape[-1]) for p in parts]
+        return self.context(torch.cat(parts, -1))
+
+    def _decode_logits(self, ctx: torch.Tensor, tokens_in: torch.Tensor) -> torch.Tensor:
+        """Logits ``[N, L, V + 3]`` of flat contexts ``[N, width]`` and inputs ``[N, L]``."""
+        n = tokens_in.shape[-1] + 1
+        x = torch.cat([ctx.unsqueeze(1), self.token_embedding(tokens_in)], 1) + self.position_embedding[:n]
+        h = self.decoder(x, mask=self.causal_mask[:n, :n], is_causal=True)
+        return self.head(self.norm(h[:, 1:]))
+
+    def forward(self, obs: torch.Tensor, goal_obs: torch.Tensor | None, goal_state: torch.Tensor | None,
+                instruction: torch.Tensor | None, tokens_in: torch.Tensor) -> torch.Tensor:
+        """Teacher-forced logits ``[..., L, V + 3]``; ``tokens_in = BOS + target[..., :-1]``.
+
+        Args:
+            obs: ``o_t`` ``[..., obs_dim]``.
+            goal_obs: ``o_g`` ``[..., goal_obs_dim]`` (``None`` when ``goal=False``).
+            goal_state: ``s_g`` ``[..., goal_state_dim]`` (``None`` when ``goal=False``).
+            instruction: ``[..., instruction_dim]`` (``None`` when ``instruction_dim = 0``).
+            tokens_in: decoder inputs ``[..., L]``, ``L <= max_len``
+                (:func:`~uniintervene_trl.modules.recovery_tokens.teacher_forcing_inputs`);
+                logits ``[..., i, :]`` predict target ``i`` from ``tokens_in[..., :i + 1]``
+                only (causal).
+        """
+        length = tokens_in.shape[-1]
+        if length > self.config.max_len:
+            raise ValueError(f"{length} token positions exceed max_len={self.config.max_len}")
+        ctx = self.encode_context(obs, goal_obs, goal_state, instruction)
+        lead = ctx.shape[:-1]
+        tokens_in = tokens_in.expand(*lead, length)
+        logits = self._decode_logits(ctx.reshape(-1, ctx.shape[-1]), tokens_in.reshape(-1, length))
+        return logits.reshape(*lead, length, self.num_classes)
+
+    def mask_logits(self, logits: torch.Tensor) -> torch.Tensor:
+        """``logits`` with BOS and PAD set to ``-inf``: the classes greedy decoding may pick."""
+        return logits + self.banned_logits
+
+    # ---------------------------------------------------------------- decoding
+    def _layer_weights(self) -> list[tuple]:
+        """The parameters of each decoder layer, gathered once per decode (attribute look-ups are slow)."""
+        out = []
+        for layer in self.decoder.layers:
+            a = layer.self_attn
+            out.append((layer.norm1.weight, layer.norm1.bias, layer.norm1.eps, a.in_proj_weight, a.in_proj_bias,
+                        a.out_proj.weight, a.out_proj.bias, layer.norm2.weight, layer.norm2.bias, layer.norm2.eps,
+                        layer.linear1.weight, layer.linear1.bias, layer.activation, layer.linear2.weight,
+                        layer.linear2.bias))
+        return out
+
+    def _cached_step(self, x: torch.Tensor, t: int, weights: list[tuple], keys: list[torch.Tensor],
+                     values: list[torch.Tensor]) -> torch.Tensor:
+        """One position ``t`` (``x``: ``[N, width]``) through the layers, caching its keys / values.
+
+        The same computation as ``nn.TransformerEncoderLayer(norm_first=True)`` without
+        dropout, for the single new position; ``keys[j]`` / ``values[j]`` are ``[N, H, T, d]``.
+        """
+        n, w = x.shape
+        h = self.config.heads
+        shape = (w,)
+        for (n1w, n1b, n1e, qkv_w, qkv_b, out_w, out_b, n2w, n2b, n2e, l1w, l1b, act, l2w, l2b), k, v in zip(
+                weights, keys, values):
+            qkv = F.linear(F.layer_norm(x, shape, n1w, n1b, n1e), qkv_w, qkv_b).view(n, 3, h, w // h)
+            k[:, :, t] = qkv[:, 1]
+            v[:, :, t] = qkv[:, 2]
+            a = F.scaled_dot_product_attention(qkv[:, 0].unsqueeze(2), k[:, :, : t + 1], v[:, :, : t + 1])
+            x = x + F.linear(a.view(n, w), out_w, out_b)
+            x = x + F.linear(act(F.linear(F.layer_norm(x, shape, n2w, n2b, n2e), l1w, l1b)), l2w, l2b)
+        return x
+
+    @torch.no_grad()
+    def generate(self, obs: torch.Tensor, goal_obs: torch.Tensor | None = None,
+                 goal_state: torch.Tensor | None = None, instruction: torch.Tensor | None = None,
+                 max_len: int | None = None, *, use_cache: bool = True, return_logits: bool = False
+                 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """Greedy autoregressive decoding: token rows ``[..., max_len]`` (``t_0 ... EOS PAD ...``).
+
+        BOS and PAD are masked out (never emitted as content); a row stops at its first EOS
+        and is PAD afterwards; the last position is forced to EOS, so every row has one;
+        the loop stops as soon as every row has ended. Deterministic: no dropout.
+
+        Args:
+            obs, goal_obs, goal_state, instruction: as :meth:`forward`.
+            max_len: positions to decode (default and at most ``config.max_len``).
+            use_cache: decode with a key/value cache (fast); ``False`` recomputes the whole
+                prefix with :meth:`forward` at every step (the reference; same tokens).
+            return_logits: also return the masked step logits ``[..., max_len, V + 3]``
+                (zeros after a row's early stop).
+
+        Returns:
+            int64 tokens (and the logits when ``return_logits``).
+        """
+        length = self.config.max_len if max_len is None else int(max_len)
+        if not 1 <= length <= self.config.max_len:
+            raise ValueError(f"max_len must be in [1, {self.config.max_len}], got {max_len}")
+        was_training = self.training
+        self.eval()
+        try:
+            # inference mode: about 1.5x faster small ops; the outputs are cloned out of it
+            with torch.inference_mode():
+                ctx = self.encode_context(obs, goal_obs, goal_state, instruction)
+                lead = ctx.shape[:-1]
+                tokens, logits = self._greedy(ctx.reshape(-1, ctx.shape[-1]), length, use_cache, return_logits)
+        finally:
+            self.train(was_training)
+        tokens = tokens.clone().reshape(*lead, length)
+        if logits is not None:
+            return tokens, logits.clone().reshape(*lead, length, self.num_classes)
+        return tokens
+
+    def _greedy(self, ctx: torch.Tensor, length: int, use_cache: bool, return_logits: bool
+                ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The decoding loop of :meth:`generate` over flat contexts ``[N, width]``."""
+        n, w = ctx.shape
+        dev = ctx.device
+        tokens = torch.full((n, length), self.pad_id, dtype=torch.long, device=dev)
+        logits_out = ctx.new_zeros(n, length, self.num_classes) if return_logits else None
+        done = torch.zeros(n, dtype=torch.bool, device=dev)
+        token = torch.full((n,), self.bos_id, dtype=torch.long, device=dev)
+        pos, norm, head = self.position_embedding, self.norm, self.head
+        if use_cache:
+            weights = self._layer_weights()
+            h = self.config.heads
+            keys = [ctx.new_empty(n, h, length + 1, w // h) for _ in weights]
+            values = [ctx.new_empty(n, h, length + 1, w // h) for _ in weights]
+            self._cached_step(ctx + pos[0], 0, weights, keys, values)
+        for i in range(length):
+            if use_cache:
+                x = self._cached_step(self.token_embedding(token) + pos[i + 1], i + 1, weights, keys, values)
+                x = F.linear(F.layer_norm(x, (w,), norm.weight, norm.bias, norm.eps), head.weight, head.bias)
+                step = x + self.banned_logits
+            else:
+                inputs = torch.cat([torch.full((n, 1), self.bos_id, dtype=torch.long, device=dev), tokens[:, :i]], 1)
+                step = self.mask_logits(self._decode_logits(ctx, inputs)[:, -1])
+            if logits_out is not None:
+                logits_out[:, i] = step
+            token = step.argmax(-1) if i < length - 1 else torch.full_like(token, self.eos_id)
+            token = token.masked_fill(done, self.pad_id)
+            tokens[:, i] = token
+            done |= token == self.eos_id
+            if bool(done.all()):
+                break
+        return tokens, logits_out
+
+
+# ------------------------------------------------------------------------------ artifacts
+def save_recovery_policy(policy: RecoveryPolicy, path: str | os.PathLike,
+                         config: Mapping[str, Any] | None = None) -> str:
+    """Write a recovery-policy artifact folder (``weights.pt`` + ``config.json``) atomically.
+
+    Args:
+        policy: the policy (its normalization buffers are in the weights).
+        path: artifact folder (an existing one is replaced).
+        config: JSON-serializable training config / metadata (key ``"model"`` is reserved).
+
+    Returns:
+        The artifact path.
+
+    Examples:
+        >>> import tempfile
+        >>> cfg = RecoveryPolicyConfig(obs_dim=3, goal=False, vocab_size=4, width=16, ff_dim=32, context_hidden=(16,))
+        >>> p = save_recovery_policy(RecoveryPolicy(cfg), tempfile.mkdtemp() + "/rec", {"task": "Reach"})
+        >>> pi, meta = load_recovery_policy(p)
+        >>> meta["task"], pi.config == cfg
+        ('Reach', True)
+    """
+    meta = dict(config or {})
+    if "model" in meta:
+        raise ValueError("config key 'model' is reserved for the policy's RecoveryPolicyConfig")
+    meta.update({"format": _FORMAT, "model": policy.config.to_dict()})
+    return save_artifact(path, policy.state_dict(), meta)
+
+
+def load_recovery_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu"
+                         ) -> tuple[RecoveryPolicy, dict]:
+    """Load an artifact written by :func:`save_recovery_policy`: ``(policy in eval mode, config)``.
+
+    Raises:
+        FileNotFoundError: the folder or one of its files is missing.
+        ValueError: the artifact is corrupt (unreadable JSON or weights, wrong format, or
+            weights that do not match the architecture).
+
+    Examples:
+        >>> load_recovery_policy("/nonexistent/rec")
+        Traceback (most recent call last):
+        ...
+        FileNotFoundError: no recovery-policy artifact at /nonexistent/rec (missing config.json)
+    """
+    policy, config = load_artifact(path, _FORMAT, _build, messages=_MESSAGES, map_location=map_location)
+    return policy.to(map_location).eval(), config
+
+
+def _build(config: dict) -> RecoveryPolicy:
+    """The (untrained) policy of a recovery-policy ``config.json``."""
+    if not isinstance(config.get("model"), dict):
+        raise ValueError(f"{CONFIG_FILE} is not a {_FORMAT} config")
+    return RecoveryPolicy(RecoveryPolicyConfig(**config["model"]))
