@@ -12,17 +12,15 @@ from .intervention import (
     make_intervention_module,
     save_intervention,
 )
-from .recovery_actor import RecoveryActor
-from .recovery_policy import (
+from .recovery import (
+    RecoveryActor,
     RecoveryPolicy,
     RecoveryPolicyConfig,
     load_recovery_policy,
-    recovery_in_keys,
-    save_recovery_policy,
-)
-from .recovery_tokens import (
     pad_token_sequences,
+    recovery_in_keys,
     recovery_vocab_size,
+    save_recovery_policy,
     special_token_ids,
     strip_token_sequences,
     teacher_forcing_inputs,
