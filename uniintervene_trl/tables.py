@@ -186,7 +186,7 @@ def format_recovery_tables(records: Sequence[Mapping]) -> str:
         ...     "quota": 12, "span": 8, "delta": 0.4}]).splitlines()[2])
         | PickEggplant | 10 / 11,879 | 5 / 120 | 10 x 12 | 8 | 0.40 |
     """
-    from .recovery.memory import PAPER_MEMORY
+    from .recovery.mining import PAPER_MEMORY
 
     recs = sorted(records, key=lambda r: TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99)
     out = ["| Task | candidates (ours / paper) | items (ours / paper) | bins x quota | L | delta |",

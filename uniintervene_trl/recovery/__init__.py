@@ -15,14 +15,11 @@ from .build import (
     recovery_segments,
     score_episodes,
 )
-from .memory import (
+from .memory import LatentEmbedder, MemoryRouter, RecoveryMemory, load_recovery_memory
+from .mining import (
     PAPER_MEMORY,
-    LatentEmbedder,
     MemoryConfig,
-    MemoryRouter,
     RecoveryCandidates,
-    RecoveryMemory,
-    load_recovery_memory,
     memory_config_for,
     mine_recovery_segments,
     select_memory_items,

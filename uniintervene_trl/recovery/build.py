@@ -26,14 +26,8 @@ from .._keys import GOAL_OBSERVATION_KEY, GOAL_STATE_KEY, INSTRUCTION_EMBEDDING_
 from ..data.labels import minmax_normalize
 from ..data.rollouts import RolloutDataset
 from ..modules.value import InstructionEmbedding, ProxyValue, value_in_keys
-from .memory import (
-    LatentEmbedder,
-    MemoryConfig,
-    RecoveryCandidates,
-    RecoveryMemory,
-    mine_recovery_segments,
-    select_memory_items,
-)
+from .memory import LatentEmbedder, RecoveryMemory
+from .mining import MemoryConfig, RecoveryCandidates, mine_recovery_segments, select_memory_items
 
 logger = logging.getLogger(__name__)
 
