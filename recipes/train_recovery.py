@@ -46,11 +46,11 @@ from uniintervene_trl.modules.recovery import (  # noqa: E402
     tokenize_chunks,
 )
 from uniintervene_trl.modules.value import InstructionEmbedding, load_proxy_value  # noqa: E402
-from uniintervene_trl.objectives.recovery import evaluate_recovery_policy, train_recovery_policy  # noqa: E402
 from uniintervene_trl.recovery import load_recovery_memory, score_episodes  # noqa: E402
 from uniintervene_trl.recovery.evaluation import failure_states, recovery_rates, run_recovery_trials  # noqa: E402
 from uniintervene_trl.results import DEFAULT_RECOVERY_RESULTS, upsert_recovery_result  # noqa: E402
 from uniintervene_trl.tokenizers import FASTConfig, FASTTokenizer, action_chunks, tokenizer_report  # noqa: E402
+from uniintervene_trl.trainers.recovery import evaluate_recovery_policy, train_recovery_policy  # noqa: E402
 
 logger = logging.getLogger("train_recovery")
 

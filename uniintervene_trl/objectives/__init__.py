@@ -31,7 +31,7 @@ from .proxy_value import (
     ProxyValueLoss,
     ProxyValueLossConfig,
 )
-from .recovery import RecoveryLoss, evaluate_recovery_policy, train_recovery_policy
+from .recovery import RecoveryLoss
 from .sac import SACConfig, SACLearner
 from .sac_fused import FusedSAC, tanh_normal_rsample
 
@@ -52,9 +52,9 @@ __all__ = [
     "InterventionLossConfig",
     "normalized_mse",
     "RecoveryLoss",
-    "evaluate_recovery_policy",
-    "train_recovery_policy",
 ]
 
 # moved to data / trainers / metrics; importable from here for older code
-__getattr__ = moved_names(__name__, {**_intervention_moved, **_proxy_value_moved})
+__getattr__ = moved_names(__name__, {**_intervention_moved, **_proxy_value_moved,
+                                     "evaluate_recovery_policy": "uniintervene_trl.trainers.recovery",
+                                     "train_recovery_policy": "uniintervene_trl.trainers.recovery"})

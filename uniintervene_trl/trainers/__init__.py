@@ -10,7 +10,9 @@
   (the proxy value function);
 * :mod:`~uniintervene_trl.trainers.intervention`: :func:`train_intervention`,
   :class:`InterventionTrainConfig`, :func:`fit_normalization`, :func:`evaluate_intervention`
-  (the intervention module).
+  (the intervention module);
+* :mod:`~uniintervene_trl.trainers.recovery`: :func:`train_recovery_policy`,
+  :func:`evaluate_recovery_policy` (the recovery policy).
 """
 
 from __future__ import annotations
@@ -25,8 +27,10 @@ from .intervention import (
            fit_normalization,
            train_intervention,
 )
+from .recovery import evaluate_recovery_policy, train_recovery_policy
 from .value import ProxyValueTrainConfig, train_proxy_value
 
 __all__ = ["METHODS", "CheckpointError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy",
            "load_actor", "register_method", "InterventionTrainConfig", "evaluate_intervention", "fit_normalization",
-           "train_intervention", "ProxyValueTrainConfig", "train_proxy_value"]
+           "train_intervention", "ProxyValueTrainConfig", "train_proxy_value", "evaluate_recovery_policy",
+           "train_recovery_policy"]
