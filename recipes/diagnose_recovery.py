@@ -14,7 +14,9 @@ goal source:
 
 It reports the validation RMSE (beside predicting the mean chunk) and the sim recovery rate from
 the same held-out failure states as ``train_recovery.py`` (same sampling seed), and writes
-``<memory>/diagnosis_<goal>.json``. Not a method of the toolkit: a yardstick for the token policy.
+``<memory>/diagnosis_<goal>.json`` and the task's ``regressor`` entry of
+``docs/results/recovery_diagnosis.json`` (``--results``). Not a method of the toolkit: a
+yardstick for the token policy.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from uniintervene_trl.modules.encoders import mlp  # noqa: E402
 from uniintervene_trl.modules.value import load_proxy_value  # noqa: E402
 from uniintervene_trl.recovery import load_recovery_memory, score_episodes  # noqa: E402
 from uniintervene_trl.recovery.evaluation import failure_states, recovery_rates, run_recovery_trials  # noqa: E402
+from uniintervene_trl.results import upsert_recovery_result  # noqa: E402
 
 
 def _inputs(td, goal: bool) -> torch.Tensor:
@@ -51,6 +54,7 @@ def main() -> None:
     p.add_argument("--epochs", type=int, default=60)
     p.add_argument("--states", type=int, default=60)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--results", default="docs/results/recovery_diagnosis.json", help="'' to skip")
     args = p.parse_args()
     torch.set_num_threads(1)
     with open(os.path.join(args.memory, "audit.json")) as f:
@@ -103,6 +107,10 @@ def main() -> None:
                "segments": {"train": len(x), "val": len(xv)}, "epochs": args.epochs, "seed": args.seed}
         with open(os.path.join(args.memory, f"diagnosis_{mode}.json"), "w") as f:
             json.dump(out, f, indent=1)
+        if args.results:
+            upsert_recovery_result(args.results, args.task, {"regressor": {mode: {
+                "val_rmse": best, "mean_chunk_rmse": out["mean_chunk_rmse"], "recovery_rate": rates["rate"],
+                "states": rates["states"], "unsafe": rates["unsafe"]}}})
         print(f"{args.task} goal={mode}: val RMSE {best:.3f} (mean chunk {out['mean_chunk_rmse']:.3f}), "
               f"recovery {rates['rate']:.2f} over {rates['states']} states (unsafe {rates['unsafe']:.2f})")
 

@@ -186,9 +186,20 @@ def format_recovery_tables(records: Sequence[Mapping]) -> str:
         ...     "quota": 12, "span": 8, "delta": 0.4}]).splitlines()[2])
         | PickEggplant | 10 / 11,879 | 5 / 120 | 10 x 12 | 8 | 0.40 |
     """
+    recs = sorted(records, key=lambda r: TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99)
+    memory = [r for r in recs if "candidates" in r]  # the memory recipe's fields
+    policy = [r for r in recs if "recovery_rate" in r]  # the recovery recipe's fields
+    out: list[str] = []
+    if memory:
+        out += _memory_tables(memory)
+    if policy:
+        out += ([""] if out else []) + _policy_table(policy)
+    return "\n".join(out)
+
+
+def _memory_tables(recs: Sequence[Mapping]) -> list[str]:
     from .recovery.mining import PAPER_MEMORY
 
-    recs = sorted(records, key=lambda r: TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99)
     out = ["| Task | candidates (ours / paper) | items (ours / paper) | bins x quota | L | delta |",
            "|---|---|---|---|---|---|"]
     for r in recs:
@@ -205,8 +216,12 @@ def format_recovery_tables(records: Sequence[Mapping]) -> str:
         out.append(f"| {r['task']} | {r.get('queries', 0):,} | {_f(r.get('top1'))} | {_f(r.get('lift'))} | "
                    f"{r.get('trigger_queries', 0):,} | {_f(r.get('trigger_top1'))} | {_f(r.get('trigger_lift'))} | "
                    f"{_f(c.get('top1'))} / {_f(c.get('lift'))} | {paper} |")
-    out += ["", "| Task | FAST RMSE (norm.) | tokens / chunk | pi_rec token acc. | greedy chunk RMSE (raw) | "
-                "valid decodes | recovery rate | zero | logged | w/o goal | expert (privileged) | states |",
+    return out
+
+
+def _policy_table(recs: Sequence[Mapping]) -> list[str]:
+    out = ["| Task | FAST RMSE (norm.) | tokens / chunk | pi_rec token acc. | greedy chunk RMSE (raw) | "
+           "valid decodes | recovery rate | zero | logged | w/o goal | expert (privileged) | states |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in recs:
         b = r.get("baselines", {})
@@ -214,4 +229,4 @@ def format_recovery_tables(records: Sequence[Mapping]) -> str:
                    f"{_f(r.get('token_accuracy'))} | {_f(r.get('chunk_rmse_raw'))} | {_f(r.get('valid_rate'), '.2f')} | "
                    f"**{_f(r.get('recovery_rate'), '.2f')}** | {_f(b.get('zero'), '.2f')} | {_f(b.get('logged'), '.2f')} | "
                    f"{_f(b.get('no_goal'), '.2f')} | {_f(r.get('expert_rate'), '.2f')} | {r.get('recovery_states', '–')} |")
-    return "\n".join(out)
+    return out
