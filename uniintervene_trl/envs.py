@@ -15,6 +15,7 @@ from __future__ import annotations
 import importlib
 import os
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -40,7 +41,8 @@ from ._keys import EXECUTED_ACTION_KEY, INTERVENER_KEY, PIXEL_KEYS, POLICY_ACTIO
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # also set by the package __init__, before any MuJoCo import
 
-__all__ = ["INFO_KEYS", "PIXEL_KEYS", "InfoReader", "info_spec", "make_gym_env", "make_env", "task_instruction",
+__all__ = ["INFO_KEYS", "PIXEL_KEYS", "InfoReader", "info_spec", "make_gym_env", "make_env", "gym_env_of",
+           "task_instruction",
            "active_action_dims"]
 
 #: keys of the Gymnasium info read into the tensordict
@@ -53,6 +55,23 @@ INFO_KEYS: tuple[str, ...] = (
     "sim_error",
     "unsafe",
 )
+
+
+def gym_env_of(env) -> Any:
+    """The Gymnasium env under a TorchRL env made by :func:`make_env` (through any transforms).
+
+    TorchRL 0.14.1's ``GymWrapper`` keeps the wrapped env in the private ``_env`` and offers no
+    public accessor; this is the one place that reads it.
+
+    Examples:
+        >>> env = make_env("Reach")
+        >>> type(gym_env_of(env).unwrapped).__name__
+        'ReachEnv'
+    """
+    base = env.base_env if hasattr(env, "base_env") else env
+    if not hasattr(base, "_env"):
+        raise TypeError(f"{type(base).__name__} does not wrap a Gymnasium env (expected a TorchRL GymWrapper)")
+    return base._env
 
 
 def task_instruction(task: str) -> str:

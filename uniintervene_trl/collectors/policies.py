@@ -27,6 +27,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from ..data.rollouts import PERTURBATION_KEY, PERTURBATIONS
+from ..envs import gym_env_of
 
 __all__ = ["ExpertPolicy", "JamStyle", "PerturbationConfig", "PerturbationKind", "PerturbedExpertPolicy"]
 
@@ -61,8 +62,7 @@ class ExpertPolicy(TensorDictModuleBase):
 
     def __init__(self, env):
         super().__init__()
-        base = env.base_env if hasattr(env, "base_env") else env
-        self._task_env = base._env.unwrapped
+        self._task_env = gym_env_of(env).unwrapped
         if not hasattr(self._task_env, "expert_action"):
             raise TypeError("ExpertPolicy needs a UR7e task env (with expert_action())")
 
@@ -202,8 +202,7 @@ class PerturbedExpertPolicy(TensorDictModuleBase):
 
     def __init__(self, env, config: PerturbationConfig | None = None):
         super().__init__()
-        base = env.base_env if hasattr(env, "base_env") else env
-        gym_env = base._env
+        gym_env = gym_env_of(env)
         self._task_env = gym_env.unwrapped
         if not hasattr(self._task_env, "expert_action"):
             raise TypeError("PerturbedExpertPolicy needs a UR7e task env (with expert_action())")
