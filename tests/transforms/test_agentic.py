@@ -1,0 +1,361 @@
+"""AgenticIntervention: precedence human > agentic > policy, open-loop chunks, per-env state, specs.
+
+Follows TorchRL's transform checklist (``TransformBase`` in ``test/transforms/_transforms_common.py``):
+single / serial env with ``check_env_specs``, no env, compose, model, replay buffer. The
+components are tiny fresh networks or scripted callables (no trained artifacts).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule as Mod
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.envs import (
+    Compose,
+    DoubleToFloat,
+    InitTracker,
+    SerialEnv,
+    StepCounter,
+    TransformedEnv,
+)
+from torchrl.envs.libs.gym import GymWrapper
+from torchrl.envs.utils import check_env_specs
+
+from uniintervene_trl._keys import Intervener
+from uniintervene_trl.data import InterventionReplayBuffer
+from uniintervene_trl.data.replay import tag_transitions
+from uniintervene_trl.data.targets import running_normalize_history, value_history
+from uniintervene_trl.envs import InfoReader, make_env
+from uniintervene_trl.transforms import AgenticIntervention
+
+torch.set_num_threads(1)
+
+H, A = 8, 7
+POLICY_VALUE = -0.3
+HUMAN_VALUE = -0.7
+#: the scripted chunk: action k of a chunk is 0.1 * (k + 1) in every dimension
+CHUNK = (0.1 * torch.arange(1, H + 1, dtype=torch.float32))[:, None].expand(H, A)
+
+
+def score_module(value: float) -> Mod:
+    """A scripted trigger: s_int = value on every scored row."""
+    return Mod(lambda o: torch.full((*o.shape[:-1], 1), float(value)), ["observation"], ["intervention_score"])
+
+
+def chunk_module() -> Mod:
+    return Mod(lambda o: CHUNK.expand(*o.shape[:-1], H, A).clone(), ["observation"], ["recovery_chunk"])
+
+
+def obs_value(td):
+    return td["observation"][..., :1]
+
+
+def policy(td):
+    td["action"] = torch.full((*td.batch_size, A), POLICY_VALUE)
+    return td
+
+
+def agentic(score: float = 1.0, **kwargs) -> AgenticIntervention:
+    return AgenticIntervention(obs_value, score_module(score), chunk_module(), **kwargs)
+
+
+def scripted_env(human_steps=(), transform=None, seed=0):
+    """Reach with a scripted "human" who takes over on the given step indices (0-based)."""
+    import ur7e_envs
+    from ur7e_envs.control import validate_action
+    from ur7e_envs.operator import HUMAN, POLICY, InterventionInfoWrapper
+
+    class ScriptedHuman(InterventionInfoWrapper):
+        def reset(self, **kw):
+            self.t = 0
+            return super().reset(**kw)
+
+        def step(self, action):
+            a = validate_action(action)
+            human = self.t in set(human_steps)
+            executed = np.full(A, HUMAN_VALUE) if human else a
+            self.t += 1
+            obs, r, term, trunc, info = self.env.step(executed)
+            return obs, r, term, trunc, self._tag(info, a, executed, HUMAN if human else POLICY)
+
+    base = GymWrapper(ScriptedHuman(ur7e_envs.make("Reach")))
+    base.set_info_dict_reader(InfoReader())
+    ts = [InitTracker(), StepCounter(), DoubleToFloat()] + ([transform] if transform is not None else [])
+    env = TransformedEnv(base, Compose(*ts))
+    env.set_seed(seed)
+    return env
+
+
+def col(td, key):
+    return td["next", key].squeeze(-1).tolist()
+
+
+# ---------------------------------------------------------------------- behaviour
+def test_never_fire_changes_nothing():
+    plain = scripted_env()
+    with_t = scripted_env(transform=agentic(score=0.0))
+    a, b = plain.rollout(12, policy), with_t.rollout(12, policy)
+    assert torch.equal(a["next", "observation"], b["next", "observation"])
+    assert torch.equal(a["action"], b["action"])
+    assert col(b, "intervener") == [0] * 12
+    assert torch.equal(b["next", "policy_action"], b["action"])
+    assert torch.equal(b["next", "executed_action"], a["next", "executed_action"])
+    assert col(b, "intervention_score") == [0.0] * 12
+    assert not b["next", "agentic_fired"].any()
+    assert (b["next", "recovery_goal", "index"] == -1).all()
+
+
+def test_always_fire_runs_chunks_of_8_open_loop():
+    env = scripted_env(transform=agentic(score=1.0))
+    td = env.rollout(20, policy)
+    assert col(td, "intervener") == [Intervener.AGENT] * 20
+    assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0, 8, 16]
+    for t in range(20):
+        assert torch.allclose(td["action"][t], CHUNK[t % H]), t  # root action = executed
+        assert torch.allclose(td["next", "executed_action"][t], CHUNK[t % H]), t
+    assert torch.allclose(td["next", "policy_action"], torch.full((20, A), POLICY_VALUE))
+    score = td["next", "intervention_score"].squeeze(-1)
+    assert score[[0, 8, 16]].tolist() == [1.0] * 3
+    assert torch.isnan(score[[1, 7, 9, 15]]).all()  # not scored inside a chunk
+
+
+def test_cooldown_delays_the_next_trigger():
+    env = scripted_env(transform=agentic(score=1.0, cooldown=2))
+    td = env.rollout(20, policy)
+    assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0, 10]
+    assert col(td, "intervener")[8:10] == [0, 0]
+
+
+def test_human_beats_agent_and_aborts_the_chunk():
+    env = scripted_env(human_steps=(3, 4), transform=agentic(score=1.0))
+    td = env.rollout(16, policy)
+    who = col(td, "intervener")
+    # agent 0-2, human 3-4 (chunk aborted), one policy step after the human, a fresh chunk from 6
+    assert who[:7] == [1, 1, 1, 2, 2, 0, 1]
+    assert torch.allclose(td["next", "executed_action"][3], torch.full((A,), HUMAN_VALUE))
+    assert torch.allclose(td["action"][3], torch.full((A,), HUMAN_VALUE))  # executed, not the chunk's
+    assert torch.allclose(td["next", "policy_action"], torch.full((16, A), POLICY_VALUE))
+    assert torch.allclose(td["action"][6], CHUNK[0])  # restarted, not resumed
+    assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0, 6, 14]
+
+
+def test_human_without_agent_keeps_the_wrapper_tags():
+    env = scripted_env(human_steps=(2,), transform=agentic(score=0.0))
+    td = env.rollout(5, policy)
+    assert col(td, "intervener") == [0, 0, 2, 0, 0]
+
+
+def test_real_operator_takeover_wins():
+    from ur7e_envs.operator import OperatorConfig
+
+    cfg = OperatorConfig(patience=2, reaction_delay=0, max_handbacks=0)
+    env = make_env("Reach", operator=cfg, transforms=[agentic(score=1.0)], seed=0)
+    td = env.rollout(12, policy)
+    who = torch.tensor(col(td, "intervener"))
+    assert set(who.tolist()) <= {1, 2} and (who == 2).any() and who[0] == 1
+    human = who == 2
+    assert not torch.allclose(td["next", "executed_action"][human], CHUNK[0].expand(int(human.sum()), A))
+    assert torch.allclose(td["next", "policy_action"], torch.full((12, A), POLICY_VALUE))
+
+
+def test_value_history_is_the_running_normalized_window():
+    seen = []
+
+    def record(td):
+        seen.append(td["value_history"].clone())
+        td["intervention_score"] = torch.zeros(*td.batch_size, 1)
+        return td
+
+    env = scripted_env(transform=AgenticIntervention(obs_value, record, chunk_module()))
+    td = env.rollout(10, policy)
+    v = torch.cat([td["value"][:1], td["next", "value"]]).squeeze(-1)  # V(o_0..o_10)
+    assert torch.allclose(td["value"].squeeze(-1), v[:-1])
+    expected = running_normalize_history(value_history(v[:-1], K=8), v[:-1])
+    assert torch.allclose(torch.stack(seen).squeeze(1), expected, atol=1e-6)
+
+
+def test_reset_clears_the_per_env_state():
+    t = agentic(score=1.0)
+    env = scripted_env(transform=t)
+    env.rollout(3, policy)
+    assert t.chunk_position.tolist() == [3]
+    env.reset()
+    assert t.chunk_position.tolist() == [H]
+    assert bool((t._hist == t._hist[:, :1]).all()) and torch.equal(t._lo, t._hi)  # V_0 repeated
+    td = env.rollout(2, policy)
+    assert col(td, "agentic_fired") == [True, False]
+
+
+def serial_env(transform, human_steps=((), ())):
+    fns = [lambda h=h: scripted_env(human_steps=h).base_env for h in human_steps]
+    base = SerialEnv(2, fns)
+    env = TransformedEnv(base, Compose(InitTracker(), StepCounter(), DoubleToFloat(), transform))
+    env.set_seed(0)
+    return env
+
+
+def test_serial_env_keeps_state_per_env():
+    t = agentic(score=1.0)
+    env = serial_env(t, human_steps=((2,), ()))
+    td = env.rollout(10, policy)
+    assert td["next", "intervener"].squeeze(-1).tolist() == [
+        [1, 1, 2, 0, 1, 1, 1, 1, 1, 1, ],
+        [1] * 10,
+    ]
+    assert torch.allclose(td["action"][1, 8], CHUNK[0]) and torch.allclose(td["action"][0, 8], CHUNK[4])
+    # a partial reset clears env 0 only
+    env.rollout(3, policy)
+    before = t.chunk_position.clone()
+    reset = TensorDict({"_reset": torch.tensor([[True], [False]])}, [2])
+    env.reset(reset)
+    assert t.chunk_position.tolist() == [H, int(before[1])]
+
+
+# ---------------------------------------------------------------------- TorchRL transform checklist
+def tiny_model_transform(obs_dim: int, rollout) -> AgenticIntervention:
+    """Fresh tiny networks: proxy value, intervention module, memory and recovery actor."""
+    from uniintervene_trl.modules import (
+        InterventionConfig,
+        InterventionNet,
+        ProxyValue,
+        RecoveryActor,
+        RecoveryPolicy,
+        RecoveryPolicyConfig,
+        make_intervention_module,
+    )
+    from uniintervene_trl.recovery import LatentEmbedder, RecoveryMemory
+
+    class Tok:  # a stand-in tokenizer: tokens -> values, any length decodes (zero-padded)
+        vocab_size = 4
+
+        def decode(self, seqs):
+            out = np.zeros((len(seqs), H, A))
+            for j, s in enumerate(seqs):
+                out[j].flat[: min(len(s), H * A)] = np.asarray(s[: H * A]) / 4.0
+            return out, np.ones(len(seqs), dtype=bool)
+
+    torch.manual_seed(0)
+    value = ProxyValue(obs_dim, hidden=(16,), latent_dim=8)
+    net = InterventionNet(InterventionConfig(state_dim=obs_dim, hidden=(16,), latent_dim=8, head_hidden=8,
+                                             history_hidden=8, future_expansion=1))
+    obs = rollout["observation"]
+    fail = TensorDict({"observation": obs[:-2], "state": obs[:-2, :4]}, [obs.shape[0] - 2])
+    goal = TensorDict({"observation": obs[2:], "state": obs[2:, :4]}, [obs.shape[0] - 2])
+    memory = RecoveryMemory.from_segments(fail, goal, LatentEmbedder(value.encoder, ["observation"]), task="Reach")
+    cfg = RecoveryPolicyConfig(obs_dim=obs_dim, goal_obs_dim=obs_dim, goal_state_dim=4, vocab_size=4, width=16,
+                               ff_dim=32, context_hidden=(16,), max_len=8)
+    actor = RecoveryActor(RecoveryPolicy(cfg), Tok(), chunk_shape=(H, A))
+    return AgenticIntervention(value, make_intervention_module(net), actor, memory, threshold=0.0)
+
+
+def test_single_env_check_with_fresh_networks():
+    probe = make_env("Reach")
+    rollout = probe.rollout(6)
+    obs_dim = rollout["observation"].shape[-1]
+    env = make_env("Reach", transforms=[tiny_model_transform(obs_dim, rollout)], seed=0)
+    check_env_specs(env)
+    td = env.rollout(9)
+    assert td["next", "agentic_fired"].squeeze(-1).tolist()[:1] == [True]  # threshold 0: fires at once
+    idx = td["next", "recovery_goal", "index"].squeeze(-1)
+    assert (idx[:8] >= 0).all() and (idx[:8] == idx[0]).all()
+    assert col(td, "intervener")[:8] == [1] * 8
+    assert td["next", "value"].shape == (9, 1)
+
+
+def test_single_trans_env_check_scripted():
+    check_env_specs(scripted_env(transform=agentic(score=1.0)))
+    check_env_specs(scripted_env(transform=agentic(score=0.0)))
+
+
+def test_serial_trans_env_check():
+    env = serial_env(agentic(score=1.0))
+    check_env_specs(env)
+    env = make_env("Reach", num_envs=2, transforms=[agentic(score=1.0)], seed=0)
+    check_env_specs(env)
+    td = env.rollout(9, policy)
+    assert td["next", "agentic_fired"].squeeze(-1)[:, [0, 8]].all()
+
+
+def test_parallel_trans_env_check():
+    env = make_env("Reach", num_envs=2, parallel=True, transforms=[agentic(score=1.0)], seed=0)
+    try:
+        check_env_specs(env)
+        td = env.rollout(9, policy)
+        assert td["next", "agentic_fired"].squeeze(-1)[:, [0, 8]].all()
+        assert (td["next", "intervener"] == Intervener.AGENT).all()
+    finally:
+        env.close()
+
+
+def test_collector_resets_the_chunk_at_episode_end():
+    env = make_env("Reach", transforms=[agentic(score=1.0)], seed=0, max_episode_steps=12)
+    collector = Collector(env, policy, frames_per_batch=20, total_frames=20)
+    try:
+        batch = next(iter(collector))
+    finally:
+        collector.shutdown()
+    assert batch["next", "done"].squeeze(-1).nonzero().squeeze(-1).tolist()[:1] == [11]
+    # chunks at 0 and 8 (cut by the episode end at 11), a fresh one on the new episode's first step
+    assert batch["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0, 8, 12]
+    assert torch.allclose(batch["action"][12], CHUNK[0])
+    assert (batch["next", "intervener"] == Intervener.AGENT).all()
+
+
+def test_transform_compose_and_repr():
+    t = agentic(score=1.0)
+    env = scripted_env(transform=None)
+    env.append_transform(t)
+    assert isinstance(env.transform, Compose) and env.transform[-1] is t
+    td = env.rollout(3, policy)
+    assert col(td, "intervener") == [1, 1, 1]
+    assert "AgenticIntervention(threshold=0.5" in repr(t)
+
+
+def test_transform_no_env_is_identity():
+    t = agentic(score=1.0)
+    td = TensorDict({"observation": torch.zeros(3, 4), "action": torch.zeros(3, A)}, [3])
+    assert torch.equal(t(td.clone())["action"], td["action"])
+    assert torch.equal(t.inv(td.clone())["action"], td["action"])
+
+
+def test_transform_model_is_identity():
+    t = agentic(score=1.0)
+    model = nn.Sequential(t, nn.Identity())
+    td = TensorDict({"observation": torch.ones(2, 4), "action": torch.ones(2, A)}, [2])
+    assert torch.equal(model(td)["action"], torch.ones(2, A))
+
+
+def test_transform_rb_is_identity():
+    t = agentic(score=1.0)
+    rb = ReplayBuffer(storage=LazyTensorStorage(10))
+    rb.append_transform(t)
+    td = TensorDict({"observation": torch.ones(4, 4), "action": torch.ones(4, A)}, [4])
+    rb.extend(td)
+    assert torch.equal(rb.sample(4)["action"], torch.ones(4, A))
+
+
+def test_tags_survive_into_the_replay_buffer():
+    env = scripted_env(human_steps=(3, 4, 5), transform=agentic(score=1.0))
+    data = tag_transitions(env.rollout(20, policy))
+    who = data["intervener"].squeeze(-1)
+    human, agent = int((who == Intervener.HUMAN).sum()), int((who == Intervener.AGENT).sum())
+    assert (human, agent) == (3, 16)
+    assert torch.allclose(data["policy_action"], torch.full((20, A), POLICY_VALUE))
+    assert torch.allclose(data["action"][0], CHUNK[0])
+    rb = InterventionReplayBuffer(capacity=100, batch_size=4)
+    rb.extend(data)
+    assert len(rb.online) == 20 and len(rb.demo) == 3  # only human steps are routed to the demos
+    stored = rb.online[:20]["intervener"].squeeze(-1)
+    assert int((stored == Intervener.AGENT).sum()) == 16
+    assert human / len(stored) == pytest.approx(0.15)  # IR = human / all; agent steps in the denominator
+
+
+if __name__ == "__main__":
+    import sys
+
+    pytest.main([__file__, "--capture", "no", "--exitfirst"] + sys.argv[1:])

@@ -1,0 +1,439 @@
+"""The agentic intervention as a TorchRL transform (paper Algorithm 1, Sec. 3.1).
+
+:class:`AgenticIntervention` sits last in the env's ``Compose``. On every step it
+
+1. keeps, per env, the frozen proxy value's history ``V_{t-K..t}`` with its running min / max
+   (reset on episode start; ``V`` is appended on every executed step);
+2. outside a recovery chunk, scores ``s_int`` with the intervention module on
+   ``(o_t, [l,] a_t, V_{t-K..t})`` (``a_t`` the learner policy's proposal); when
+   ``s_int >= tau`` it retrieves a goal from the recovery memory, decodes an ``H x A``
+   chunk with the recovery actor and executes its first action;
+3. inside a chunk, executes the chunk's next action open-loop (the trigger is not
+   re-checked, paper P); ``cooldown`` idle steps follow a chunk (default 0, paper U);
+4. after the base step, decides who acted, **human > agentic > policy**: the Gym
+   operator wrapper reports ``intervener`` 0 (policy) or 2 (human, it executed its own
+   action); the transform turns 0 into :attr:`~ur7e_envs.types.Intervener.AGENT` (1) where it
+   swapped the action, and a human takeover aborts the chunk.
+
+Keys written (per transition, under ``"next"``; ``step_mdp`` carries them to the root of
+``t + 1`` like any observation):
+
+* ``intervener`` ``[*B, 1]`` int64 (0 / 1 / 2), ``policy_action`` ``[*B, A]`` (what the
+  learner's policy proposed, before the swap) and ``executed_action`` ``[*B, A]`` (what
+  the env ran; the operator wrapper's report is kept where it has one);
+* ``intervention_score`` ``[*B, 1]``: ``s_int`` of the step (NaN where it was not scored:
+  inside a chunk, in cooldown, right after a human step, at reset);
+* ``agentic_fired`` ``[*B, 1]`` bool: the trigger fired on this step (a chunk started);
+* ``("recovery_goal", "index")`` ``[*B, 1]`` int64: the memory entry of the chunk the
+  transform proposed on this step, -1 when none;
+* ``value`` ``[*B, 1]``: ``V(o_{t+1})`` (and ``V(o_0)`` at reset), so the root ``value``
+  of a step is ``V(o_t)``.
+
+The root ``action`` of the step is overwritten in place with the executed action (the
+collected data then trains SAC on what was executed, as
+:func:`~uniintervene_trl.data.replay.tag_transitions` does for data without this transform).
+
+With no parent env (a replay buffer, a model) the transform is the identity.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torch import nn
+from torchrl.data import Binary, Composite, Unbounded
+from torchrl.envs import Transform
+
+from .._keys import (
+    ACTION_KEY,
+    EXECUTED_ACTION_KEY,
+    GOAL_INDEX_KEY,
+    INTERVENER_KEY,
+    POLICY_ACTION_KEY,
+    RECOVERY_CHUNK_KEY,
+    Intervener,
+)
+from ..modules.intervention import VALUE_HISTORY_KEY
+
+__all__ = [
+    "AGENTIC_FIRED_KEY",
+    "INTERVENTION_SCORE_KEY",
+    "VALUE_KEY",
+    "AgenticIntervention",
+    "proxy_value_fn",
+]
+
+#: ``V(o)`` of the frozen proxy value, ``[*B, 1]``
+VALUE_KEY: NestedKey = "value"
+#: the online intervention score ``s_int``, ``[*B, 1]`` (NaN: not scored on that step)
+INTERVENTION_SCORE_KEY: NestedKey = "intervention_score"
+#: whether the trigger fired (a recovery chunk started) on the step, ``[*B, 1]`` bool
+AGENTIC_FIRED_KEY: NestedKey = "agentic_fired"
+
+TensorDictFn = Callable[[TensorDictBase], TensorDictBase]
+
+
+class _ProxyValueFn(nn.Module):
+    """``td -> V(o) [*B, 1]`` of a frozen :class:`~uniintervene_trl.modules.value.ProxyValue`."""
+
+    def __init__(self, net: nn.Module, in_keys: Sequence[NestedKey] | None = None):
+        super().__init__()
+        if in_keys is None:
+            from ..modules.value import value_in_keys
+
+            hp = getattr(net, "hparams", {})
+            in_keys = value_in_keys(hp.get("obs_mode", "state"), instruction=hp.get("instruction_dim", 0) > 0)
+        self.net = net.eval().requires_grad_(False)
+        self.in_keys = list(in_keys)
+
+    def forward(self, td: TensorDictBase) -> torch.Tensor:
+        return self.net.value(*[td.get(k) for k in self.in_keys])
+
+
+def proxy_value_fn(net: nn.Module, in_keys: Sequence[NestedKey] | None = None) -> nn.Module:
+    """Wrap a :class:`~uniintervene_trl.modules.value.ProxyValue` as ``td -> V(o)`` (frozen, eval mode).
+
+    Args:
+        net: the proxy value (its parameters are frozen in place).
+        in_keys: the keys it reads (default :func:`~uniintervene_trl.modules.value.value_in_keys`
+            of its obs mode and instruction conditioning).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from uniintervene_trl.modules import ProxyValue
+        >>> fn = proxy_value_fn(ProxyValue(3, hidden=(8,), latent_dim=4))
+        >>> fn(TensorDict({"observation": torch.zeros(2, 3)}, [2])).shape
+        torch.Size([2, 1])
+    """
+    return _ProxyValueFn(net, in_keys)
+
+
+def _as_value_fn(value: Any) -> Callable[[TensorDictBase], torch.Tensor]:
+    if isinstance(value, nn.Module) and hasattr(value, "value") and hasattr(value, "encoder"):
+        return proxy_value_fn(value)  # a ProxyValue
+    if not callable(value):
+        raise TypeError(f"value must be a ProxyValue or a callable td -> V [*B, 1], got {type(value).__name__}")
+    return value
+
+
+class AgenticIntervention(Transform):
+    """Agentic recovery in place of the policy's actions when the intervention score fires (Algorithm 1).
+
+    Paper: UniIntervene, Sec. 3.1 and Algorithm 1 (``../shared/paper/uniintervene.tex``).
+    Place it **last** in the env (``make_env(..., transforms=[AgenticIntervention(...)])``):
+    the inverse pass visits transforms in reverse order, so it sees the raw policy action and
+    the transforms before it map the swapped action to env space. See the module docstring
+    for the keys it writes and the precedence rule.
+
+    The components are injectable, so tests and ablations can pass tiny fresh networks or
+    scripted callables:
+
+    Args:
+        value: the frozen proxy value, a :class:`~uniintervene_trl.modules.value.ProxyValue`
+            (wrapped with :func:`proxy_value_fn`) or any callable ``td -> V [*B, 1]``.
+        intervention: ``td -> td`` writing ``score_key`` (``[*B, 1]``), e.g.
+            :func:`~uniintervene_trl.modules.intervention.make_intervention_module`; it reads
+            the observation keys, ``action`` (the policy's proposal) and ``value_history``
+            (the running-min-max normalized ``V_{t-K..t}``,
+            :func:`~uniintervene_trl.data.targets.running_normalize_history` online).
+        recovery: ``td -> td`` writing ``recovery_chunk`` ``[*B, H, A]``, e.g.
+            :class:`~uniintervene_trl.modules.RecoveryActor`. A chunk with a non-finite
+            entry (a tokenizer's ``"hold"`` fallback) is not started.
+        memory: a :class:`~uniintervene_trl.recovery.RecoveryMemory` (anything with
+            ``retrieve(td, write=False) -> td`` of goal keys), or a
+            :class:`~uniintervene_trl.recovery.MemoryRouter` together with ``instruction``;
+            ``None``: no goal (a goal-free recovery policy; ``recovery_goal.index`` is -1).
+        instruction: the task instruction a ``MemoryRouter`` routes by.
+        threshold: ``tau_int``; fire when ``s_int >= threshold`` (paper: 0.5).
+        chunk_size: ``H``, the number of actions of a chunk (paper: 8).
+        history_len: ``K``; the window holds ``K + 1`` values (paper: 8).
+        min_range: the running min-max guard (as
+            :func:`~uniintervene_trl.data.targets.running_normalize_history`).
+        cooldown: idle steps after a chunk ends (or is aborted) before the trigger may fire
+            again (paper U: 0).
+        suppress_after_human: do not score on the step right after a human step (the
+            operator is most likely still in control; an agentic chunk would be aborted).
+        write_executed_action: overwrite the root ``action`` in place with the executed one.
+        score_key, value_key, fired_key, goal_index_key, action_key, intervener_key,
+        policy_action_key, executed_action_key: the keys (defaults: the module docstring).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule as Mod
+        >>> from uniintervene_trl.envs import make_env
+        >>> value = lambda td: td["observation"][..., :1]
+        >>> always = Mod(lambda o: torch.ones(*o.shape[:-1], 1), ["observation"], ["intervention_score"])
+        >>> chunk = Mod(lambda o: torch.full((*o.shape[:-1], 8, 7), 0.1), ["observation"], ["recovery_chunk"])
+        >>> env = make_env("Reach", transforms=[AgenticIntervention(value, always, chunk)])
+        >>> td = env.rollout(10)
+        >>> td["next", "intervener"].squeeze(-1).tolist()
+        [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+        >>> td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist()  # one chunk of 8
+        [0, 8]
+        >>> bool((td["action"] == 0.1).all()), bool((td["next", "policy_action"] == 0.1).any())
+        (True, False)
+    """
+
+    def __init__(
+        self,
+        value: Any,
+        intervention: TensorDictFn,
+        recovery: TensorDictFn,
+        memory: Any = None,
+        *,
+        instruction: str | None = None,
+        threshold: float = 0.5,
+        chunk_size: int = 8,
+        history_len: int = 8,
+        min_range: float = 0.1,
+        cooldown: int = 0,
+        suppress_after_human: bool = True,
+        write_executed_action: bool = True,
+        score_key: NestedKey = INTERVENTION_SCORE_KEY,
+        value_key: NestedKey = VALUE_KEY,
+        fired_key: NestedKey = AGENTIC_FIRED_KEY,
+        goal_index_key: NestedKey = GOAL_INDEX_KEY,
+        action_key: NestedKey = ACTION_KEY,
+        intervener_key: NestedKey = INTERVENER_KEY,
+        policy_action_key: NestedKey = POLICY_ACTION_KEY,
+        executed_action_key: NestedKey = EXECUTED_ACTION_KEY,
+    ):
+        super().__init__(in_keys=[], out_keys=[])
+        if chunk_size < 1 or history_len < 1 or cooldown < 0:
+            raise ValueError("chunk_size and history_len must be >= 1 and cooldown >= 0")
+        self.value_fn = _as_value_fn(value)
+        self.intervention = intervention
+        self.recovery = recovery
+        self.memory = memory
+        self.instruction = instruction
+        self.threshold = float(threshold)
+        self.chunk_size = int(chunk_size)
+        self.history_len = int(history_len)
+        self.min_range = float(min_range)
+        self.cooldown = int(cooldown)
+        self.suppress_after_human = bool(suppress_after_human)
+        self.write_executed_action = bool(write_executed_action)
+        self.score_key, self.value_key, self.fired_key = score_key, value_key, fired_key
+        self.goal_index_key, self.action_key = goal_index_key, action_key
+        self.intervener_key, self.policy_action_key = intervener_key, policy_action_key
+        self.executed_action_key = executed_action_key
+        # per-env state, flat over the env batch ([N] with N = batch numel, 1 for batch [])
+        for name in ("_hist", "_lo", "_hi", "_chunk", "_cursor", "_cool", "_goal", "_last_human"):
+            self.register_buffer(name, None, persistent=False)
+        self._pending: dict[str, torch.Tensor] | None = None
+        self._root_action: torch.Tensor | None = None
+
+    # ------------------------------------------------------------------ state
+    def _init_state(self, n: int, action_dim: int, device, dtype) -> None:
+        H, K = self.chunk_size, self.history_len
+        self._hist = torch.zeros(n, K + 1, device=device)
+        self._lo = torch.zeros(n, device=device)
+        self._hi = torch.zeros(n, device=device)
+        self._chunk = torch.zeros(n, H, action_dim, device=device, dtype=dtype)
+        self._cursor = torch.full((n,), H, dtype=torch.long, device=device)  # H: no chunk
+        self._cool = torch.zeros(n, dtype=torch.long, device=device)
+        self._goal = torch.full((n,), -1, dtype=torch.long, device=device)
+        self._last_human = torch.zeros(n, dtype=torch.bool, device=device)
+
+    def _ensure_state(self, n: int, device) -> None:
+        if self._cursor is not None and self._cursor.numel() == n:
+            return
+        spec = self.parent.full_action_spec[self.action_key]
+        self._init_state(n, spec.shape[-1], device, spec.dtype)
+
+    @property
+    def chunk_position(self) -> torch.Tensor | None:
+        """Per env (flat), the index of the next chunk action; ``chunk_size`` when no chunk runs."""
+        return self._cursor
+
+    def _values(self, td: TensorDictBase, n: int) -> torch.Tensor:
+        with torch.no_grad():
+            return self.value_fn(td).reshape(n).to(torch.float32)
+
+    def _normalized_history(self) -> torch.Tensor:
+        span = (self._hi - self._lo).clamp_min(self.min_range)
+        return (self._hist - self._lo[:, None]) / span[:, None]
+
+    # ------------------------------------------------------------------ reset
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        if self.parent is None:
+            return tensordict_reset
+        shape = tensordict_reset.batch_size
+        n = shape.numel()
+        device = tensordict_reset.device
+        self._ensure_state(n, self._cursor.device if self._cursor is not None else device)
+        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        mask = (torch.ones(n, dtype=torch.bool, device=self._cursor.device) if reset is None
+                else reset.reshape(n, -1).any(-1).to(self._cursor.device))
+        v = self._values(tensordict_reset, n).to(self._hist.device)
+        self._hist = torch.where(mask[:, None], v[:, None].expand_as(self._hist), self._hist)
+        self._lo = torch.where(mask, v, self._lo)
+        self._hi = torch.where(mask, v, self._hi)
+        self._cursor = torch.where(mask, torch.full_like(self._cursor, self.chunk_size), self._cursor)
+        self._cool = torch.where(mask, torch.zeros_like(self._cool), self._cool)
+        self._goal = torch.where(mask, torch.full_like(self._goal, -1), self._goal)
+        self._last_human = self._last_human & ~mask
+        action = self.parent.full_action_spec[self.action_key]
+        tensordict_reset.set(self.value_key, v.reshape(*shape, 1).to(device))
+        tensordict_reset.set(self.score_key, torch.full((*shape, 1), float("nan"), device=device))
+        tensordict_reset.set(self.fired_key, torch.zeros(*shape, 1, dtype=torch.bool, device=device))
+        tensordict_reset.set(self.goal_index_key, torch.full((*shape, 1), -1, dtype=torch.long, device=device))
+        keys = tensordict_reset.keys(True, True)
+        if self.intervener_key not in keys:
+            tensordict_reset.set(self.intervener_key, torch.zeros(*shape, 1, dtype=torch.long, device=device))
+        for key in (self.policy_action_key, self.executed_action_key):
+            if key not in keys:
+                tensordict_reset.set(key, action.zero().to(device))
+        return tensordict_reset
+
+    # ------------------------------------------------------------------ step, input side
+    def _retrieve(self, td: TensorDictBase) -> TensorDictBase:
+        if self.instruction is not None:
+            return self.memory.retrieve(td, self.instruction, write=False)
+        return self.memory.retrieve(td, write=False)
+
+    @torch.no_grad()
+    def _start_chunks(self, flat: TensorDictBase, idx: torch.Tensor) -> torch.Tensor:
+        """Retrieve goals and decode chunks for the envs ``idx``; returns which of them started."""
+        work = flat[idx]
+        goal = torch.full((idx.numel(),), -1, dtype=torch.long, device=idx.device)
+        if self.memory is not None:
+            g = self._retrieve(work)
+            work.update(g)
+            if self.goal_index_key in g.keys(True, True):
+                goal = g.get(self.goal_index_key).reshape(-1).to(torch.long).to(idx.device)
+        chunk = self.recovery(work).get(RECOVERY_CHUNK_KEY)
+        H, A = self._chunk.shape[-2:]
+        if tuple(chunk.shape[-2:]) != (H, A):
+            raise ValueError(f"the recovery chunk has shape {tuple(chunk.shape[-2:])}, expected ({H}, {A})")
+        chunk = chunk.reshape(-1, H, A).to(self._chunk)
+        ok = torch.isfinite(chunk).flatten(1).all(-1)
+        start = idx[ok]
+        self._chunk[start] = chunk[ok]
+        self._cursor[start] = 0
+        self._goal[start] = goal[ok]
+        return ok
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.parent is None:  # a replay buffer / model: nothing to swap
+            return tensordict
+        action = tensordict.get(self.action_key)
+        shape = tensordict.batch_size
+        n = shape.numel()
+        self._ensure_state(n, action.device)
+        dev = self._cursor.device
+        H = self.chunk_size
+        policy = action.detach().reshape(n, -1).clone().to(dev)
+        score = torch.full((n,), float("nan"), device=dev)
+        fired = torch.zeros(n, dtype=torch.bool, device=dev)
+        can_fire = (self._cursor >= H) & (self._cool <= 0)
+        if self.suppress_after_human:
+            can_fire = can_fire & ~self._last_human
+        idle = self._cursor >= H
+        if bool(can_fire.any()):
+            flat = tensordict.exclude("next").reshape(n) if len(shape) != 1 else tensordict.exclude("next")
+            idx = can_fire.nonzero().squeeze(-1)
+            work = flat[idx]
+            work.set(VALUE_HISTORY_KEY, self._normalized_history()[idx])
+            work.set(self.action_key, policy[idx].to(action.dtype))
+            with torch.no_grad():
+                s = self.intervention(work).get(self.score_key).reshape(-1).to(torch.float32).to(dev)
+            score[idx] = s
+            fire = s >= self.threshold
+            if bool(fire.any()):
+                fidx = idx[fire]
+                fired[fidx] = self._start_chunks(flat, fidx)
+        # cooldown runs on idle steps that did not start a chunk
+        self._cool = torch.where(idle & ~fired, (self._cool - 1).clamp_min(0), self._cool)
+        active = self._cursor < H
+        pos = self._cursor.clamp_max(H - 1)
+        step_action = self._chunk[torch.arange(n, device=dev), pos]
+        executed = torch.where(active[:, None], step_action, policy.to(step_action.dtype))
+        self._cursor = torch.where(active, self._cursor + 1, self._cursor)
+        finished = active & (self._cursor >= H)
+        self._cool = torch.where(finished, torch.full_like(self._cool, self.cooldown), self._cool)
+        self._pending = {"policy": policy, "swapped": active, "executed": executed, "score": score,
+                         "fired": fired, "goal": torch.where(active, self._goal, torch.full_like(self._goal, -1))}
+        self._root_action = action
+        tensordict.set(self.action_key, executed.reshape(action.shape).to(action))
+        return tensordict
+
+    # ------------------------------------------------------------------ step, output side
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        p, self._pending = self._pending, None
+        if self.parent is None or p is None:
+            return next_tensordict
+        shape = next_tensordict.batch_size
+        n = shape.numel()
+        dev = self._cursor.device
+        out_dev = next_tensordict.device
+        keys = next_tensordict.keys(True, True)
+        reported = (next_tensordict.get(self.intervener_key).reshape(n).to(torch.long).to(dev)
+                    if self.intervener_key in keys else torch.zeros(n, dtype=torch.long, device=dev))
+        human = reported == int(Intervener.HUMAN)
+        agent = p["swapped"] & ~human
+        who = torch.where(human, torch.full_like(reported, int(Intervener.HUMAN)),
+                          torch.where(agent, torch.full_like(reported, int(Intervener.AGENT)), reported))
+        next_tensordict.set(self.intervener_key, who.reshape(*shape, 1).to(out_dev))
+        policy = p["policy"]
+        next_tensordict.set(self.policy_action_key, policy.reshape(*shape, -1).to(out_dev))
+        if self.executed_action_key in keys:
+            executed = next_tensordict.get(self.executed_action_key)
+        else:
+            executed = p["executed"].reshape(*shape, -1).to(out_dev)
+            next_tensordict.set(self.executed_action_key, executed)
+        root = self._root_action
+        self._root_action = None
+        if self.write_executed_action and root is not None:
+            with torch.no_grad():
+                root.copy_(executed.reshape(root.shape).to(root))
+        # a human takeover aborts the chunk (precedence human > agentic)
+        aborted = human & (self._cursor < self.chunk_size)
+        self._cursor = torch.where(human, torch.full_like(self._cursor, self.chunk_size), self._cursor)
+        self._cool = torch.where(aborted, torch.full_like(self._cool, self.cooldown), self._cool)
+        self._last_human = human
+        # V(o_{t+1}) enters the history of the next step
+        v = self._values(next_tensordict, n).to(dev)
+        self._hist = torch.cat([self._hist[:, 1:], v[:, None]], -1)
+        self._lo = torch.minimum(self._lo, v)
+        self._hi = torch.maximum(self._hi, v)
+        next_tensordict.set(self.value_key, v.reshape(*shape, 1).to(out_dev))
+        next_tensordict.set(self.score_key, p["score"].reshape(*shape, 1).to(out_dev))
+        next_tensordict.set(self.fired_key, p["fired"].reshape(*shape, 1).to(out_dev))
+        next_tensordict.set(self.goal_index_key, p["goal"].reshape(*shape, 1).to(out_dev))
+        return next_tensordict
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return next_tensordict
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The identity: the transform acts on env steps only (not on stored data)."""
+        return tensordict
+
+    # ------------------------------------------------------------------ specs
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape = observation_spec.shape
+        device = observation_spec.device
+        observation_spec[self.value_key] = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=device)
+        observation_spec[self.score_key] = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=device)
+        observation_spec[self.fired_key] = Binary(n=1, shape=(*shape, 1), dtype=torch.bool, device=device)
+        head = self.goal_index_key[0] if isinstance(self.goal_index_key, tuple) else None
+        if head is not None and head not in observation_spec.keys():
+            observation_spec[head] = Composite(shape=shape, device=device)
+        observation_spec[self.goal_index_key] = Unbounded(shape=(*shape, 1), dtype=torch.long, device=device)
+        keys = observation_spec.keys(True, True)
+        if self.intervener_key not in keys:
+            observation_spec[self.intervener_key] = Unbounded(shape=(*shape, 1), dtype=torch.long, device=device)
+        if self.parent is not None:
+            action = self.parent.full_action_spec[self.action_key]
+            for key in (self.policy_action_key, self.executed_action_key):
+                if key not in keys:
+                    observation_spec[key] = Unbounded(shape=action.shape, dtype=action.dtype, device=device)
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(threshold={self.threshold}, chunk_size={self.chunk_size}, "
+                f"history_len={self.history_len}, cooldown={self.cooldown}, memory={self.memory is not None})")
