@@ -355,6 +355,28 @@ def test_tags_survive_into_the_replay_buffer():
     assert human / len(stored) == pytest.approx(0.15)  # IR = human / all; agent steps in the denominator
 
 
+def test_hil_trainer_counts_agent_steps(monkeypatch, tmp_path):
+    """The existing trainer, unchanged: a method whose env carries the transform stores its tags."""
+    from uniintervene_trl.objectives.sac import SACConfig
+    from uniintervene_trl.trainers.config import METHODS, HILConfig, MethodSpec
+    from uniintervene_trl.trainers.hil import HILTrainer
+
+    monkeypatch.setitem(METHODS, "agentic_test", MethodSpec(operator=True, transforms=lambda tr: [agentic(1.0)]))
+    cfg = HILConfig(task="Reach", method="agentic_test", total_steps=40, training_starts=20, checkpoint_every=0,
+                    progress_bar=False, hidden=(16, 16), sac=SACConfig(batch_size=8),
+                    operator={"patience": 2, "reaction_delay": 0, "max_handbacks": 0},
+                    env_kwargs={"max_episode_steps": 20})
+    trainer = HILTrainer(cfg, str(tmp_path / "run"))
+    episode = trainer.collect_episode()
+    who = episode["intervener"].squeeze(-1)
+    assert trainer.agent_steps == int((who == 1).sum()) > 0 and trainer.human_steps == int((who == 2).sum()) > 0
+    assert trainer.agent_steps + trainer.human_steps == trainer.env_steps == 20  # always firing: no policy step
+    assert torch.allclose(episode["action"][0], CHUNK[0])  # stored action = executed (the chunk's)
+    assert not torch.allclose(episode["policy_action"][0], CHUNK[0])  # the SAC actor's proposal
+    online = trainer.buffer.online[: len(trainer.buffer.online)]
+    assert len(online) > 0 and set(online["intervener"].unique().tolist()) <= {1, 2}
+    assert len(trainer.buffer.demo) == trainer.human_steps  # no demos loaded: only the routed human steps
+
 if __name__ == "__main__":
     import sys
 
