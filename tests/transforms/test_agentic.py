@@ -217,7 +217,7 @@ def test_serial_env_keeps_state_per_env():
 
 
 # ---------------------------------------------------------------------- TorchRL transform checklist
-def tiny_model_transform(obs_dim: int, rollout) -> AgenticIntervention:
+def tiny_model_transform(obs_dim: int, rollout, router: bool = False, **kwargs) -> AgenticIntervention:
     """Fresh tiny networks: proxy value, intervention module, memory and recovery actor."""
     from uniintervene_trl.modules import (
         InterventionConfig,
@@ -228,7 +228,7 @@ def tiny_model_transform(obs_dim: int, rollout) -> AgenticIntervention:
         RecoveryPolicyConfig,
         make_intervention_module,
     )
-    from uniintervene_trl.recovery import LatentEmbedder, RecoveryMemory
+    from uniintervene_trl.recovery import LatentEmbedder, MemoryRouter, RecoveryMemory
 
     class Tok:  # a stand-in tokenizer: tokens -> values, any length decodes (zero-padded)
         vocab_size = 4
@@ -246,18 +246,22 @@ def tiny_model_transform(obs_dim: int, rollout) -> AgenticIntervention:
     obs = rollout["observation"]
     fail = TensorDict({"observation": obs[:-2], "state": obs[:-2, :4]}, [obs.shape[0] - 2])
     goal = TensorDict({"observation": obs[2:], "state": obs[2:, :4]}, [obs.shape[0] - 2])
-    memory = RecoveryMemory.from_segments(fail, goal, LatentEmbedder(value.encoder, ["observation"]), task="Reach")
+    memory = RecoveryMemory.from_segments(fail, goal, LatentEmbedder(value.encoder, ["observation"]), task="Reach",
+                                          instruction="reach")
+    if router:
+        memory, kwargs = MemoryRouter([memory]), {"instruction": "reach", **kwargs}
     cfg = RecoveryPolicyConfig(obs_dim=obs_dim, goal_obs_dim=obs_dim, goal_state_dim=4, vocab_size=4, width=16,
                                ff_dim=32, context_hidden=(16,), max_len=8)
     actor = RecoveryActor(RecoveryPolicy(cfg), Tok(), chunk_shape=(H, A))
-    return AgenticIntervention(value, make_intervention_module(net), actor, memory, threshold=0.0)
+    return AgenticIntervention(value, make_intervention_module(net), actor, memory, threshold=0.0, **kwargs)
 
 
 def test_single_env_check_with_fresh_networks():
     probe = make_env("Reach")
     rollout = probe.rollout(6)
     obs_dim = rollout["observation"].shape[-1]
-    env = make_env("Reach", transforms=[tiny_model_transform(obs_dim, rollout)], seed=0)
+    t = tiny_model_transform(obs_dim, rollout, record_keys=("risk", "trigger_score"))
+    env = make_env("Reach", transforms=[t], seed=0)
     check_env_specs(env)
     td = env.rollout(9)
     assert td["next", "agentic_fired"].squeeze(-1).tolist()[:1] == [True]  # threshold 0: fires at once
@@ -265,6 +269,20 @@ def test_single_env_check_with_fresh_networks():
     assert (idx[:8] >= 0).all() and (idx[:8] == idx[0]).all()
     assert col(td, "intervener")[:8] == [1] * 8
     assert td["next", "value"].shape == (9, 1)
+    # the score (here the trigger head's) and the recorded risk: scored at 0 and 8 only
+    risk = td["next", "risk"].squeeze(-1)
+    assert not torch.isnan(risk[[0, 8]]).any() and torch.isnan(risk[1:8]).all()
+    score = td["next", "intervention_score"].squeeze(-1)
+    assert torch.allclose(score[0], td["next", "trigger_score"][0, 0])
+
+
+def test_memory_router_routes_by_instruction():
+    probe = make_env("Reach")
+    rollout = probe.rollout(6)
+    t = tiny_model_transform(rollout["observation"].shape[-1], rollout, router=True)
+    env = make_env("Reach", transforms=[t], seed=0)
+    check_env_specs(env)
+    assert (env.rollout(3)["next", "recovery_goal", "index"] >= 0).all()
 
 
 def test_single_trans_env_check_scripted():

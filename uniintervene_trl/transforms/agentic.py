@@ -157,6 +157,9 @@ class AgenticIntervention(Transform):
         suppress_after_human: do not score on the step right after a human step (the
             operator is most likely still in control; an agentic chunk would be aborted).
         write_executed_action: overwrite the root ``action`` in place with the executed one.
+        record_keys: more ``[*B, 1]`` outputs of the intervention module to write per step,
+            NaN where not scored (e.g. ``("risk", "trigger_score")``: the paper's
+            ``sigmoid(R_hat)`` is ``sigmoid(risk)``; compare both online).
         score_key, value_key, fired_key, goal_index_key, action_key, intervener_key,
         policy_action_key, executed_action_key: the keys (defaults: the module docstring).
 
@@ -192,6 +195,7 @@ class AgenticIntervention(Transform):
         cooldown: int = 0,
         suppress_after_human: bool = True,
         write_executed_action: bool = True,
+        record_keys: Sequence[NestedKey] = (),
         score_key: NestedKey = INTERVENTION_SCORE_KEY,
         value_key: NestedKey = VALUE_KEY,
         fired_key: NestedKey = AGENTIC_FIRED_KEY,
@@ -217,6 +221,9 @@ class AgenticIntervention(Transform):
         self.suppress_after_human = bool(suppress_after_human)
         self.write_executed_action = bool(write_executed_action)
         self.score_key, self.value_key, self.fired_key = score_key, value_key, fired_key
+        self.record_keys = list(record_keys)
+        if score_key in self.record_keys:
+            raise ValueError(f"record_keys must not repeat score_key {score_key!r}")
         self.goal_index_key, self.action_key = goal_index_key, action_key
         self.intervener_key, self.policy_action_key = intervener_key, policy_action_key
         self.executed_action_key = executed_action_key
@@ -278,7 +285,8 @@ class AgenticIntervention(Transform):
         self._last_human = self._last_human & ~mask
         action = self.parent.full_action_spec[self.action_key]
         tensordict_reset.set(self.value_key, v.reshape(*shape, 1).to(device))
-        tensordict_reset.set(self.score_key, torch.full((*shape, 1), float("nan"), device=device))
+        for key in (self.score_key, *self.record_keys):
+            tensordict_reset.set(key, torch.full((*shape, 1), float("nan"), device=device))
         tensordict_reset.set(self.fired_key, torch.zeros(*shape, 1, dtype=torch.bool, device=device))
         tensordict_reset.set(self.goal_index_key, torch.full((*shape, 1), -1, dtype=torch.long, device=device))
         keys = tensordict_reset.keys(True, True)
@@ -328,6 +336,7 @@ class AgenticIntervention(Transform):
         H = self.chunk_size
         policy = action.detach().reshape(n, -1).clone().to(dev)
         score = torch.full((n,), float("nan"), device=dev)
+        recorded = {key: torch.full((n,), float("nan"), device=dev) for key in self.record_keys}
         fired = torch.zeros(n, dtype=torch.bool, device=dev)
         can_fire = (self._cursor >= H) & (self._cool <= 0)
         if self.suppress_after_human:
@@ -340,8 +349,11 @@ class AgenticIntervention(Transform):
             work.set(VALUE_HISTORY_KEY, self._normalized_history()[idx])
             work.set(self.action_key, policy[idx].to(action.dtype))
             with torch.no_grad():
-                s = self.intervention(work).get(self.score_key).reshape(-1).to(torch.float32).to(dev)
+                out = self.intervention(work)
+            s = out.get(self.score_key).reshape(-1).to(torch.float32).to(dev)
             score[idx] = s
+            for key, buf in recorded.items():
+                buf[idx] = out.get(key).reshape(-1).to(torch.float32).to(dev)
             fire = s >= self.threshold
             if bool(fire.any()):
                 fidx = idx[fire]
@@ -356,7 +368,7 @@ class AgenticIntervention(Transform):
         finished = active & (self._cursor >= H)
         self._cool = torch.where(finished, torch.full_like(self._cool, self.cooldown), self._cool)
         self._pending = {"policy": policy, "swapped": active, "executed": executed, "score": score,
-                         "fired": fired, "goal": torch.where(active, self._goal, torch.full_like(self._goal, -1))}
+                         "fired": fired, "recorded": recorded, "goal": torch.where(active, self._goal, torch.full_like(self._goal, -1))}
         self._root_action = action
         tensordict.set(self.action_key, executed.reshape(action.shape).to(action))
         return tensordict
@@ -402,6 +414,8 @@ class AgenticIntervention(Transform):
         self._hi = torch.maximum(self._hi, v)
         next_tensordict.set(self.value_key, v.reshape(*shape, 1).to(out_dev))
         next_tensordict.set(self.score_key, p["score"].reshape(*shape, 1).to(out_dev))
+        for key, val in p["recorded"].items():
+            next_tensordict.set(key, val.reshape(*shape, 1).to(out_dev))
         next_tensordict.set(self.fired_key, p["fired"].reshape(*shape, 1).to(out_dev))
         next_tensordict.set(self.goal_index_key, p["goal"].reshape(*shape, 1).to(out_dev))
         return next_tensordict
@@ -418,7 +432,8 @@ class AgenticIntervention(Transform):
         shape = observation_spec.shape
         device = observation_spec.device
         observation_spec[self.value_key] = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=device)
-        observation_spec[self.score_key] = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=device)
+        for key in (self.score_key, *self.record_keys):
+            observation_spec[key] = Unbounded(shape=(*shape, 1), dtype=torch.float32, device=device)
         observation_spec[self.fired_key] = Binary(n=1, shape=(*shape, 1), dtype=torch.bool, device=device)
         head = self.goal_index_key[0] if isinstance(self.goal_index_key, tuple) else None
         if head is not None and head not in observation_spec.keys():
