@@ -30,6 +30,8 @@ bench: $(STAMP)
 	$(PY) bench/env_throughput.py
 	$(PY) bench/sac_throughput.py --env-steps 1000
 	$(PY) bench/critic_latency.py
+	$(PY) bench/recovery_latency.py
+	$(PY) bench/agentic_step.py
 
 lint: $(STAMP)
 	$(PY) -m ruff check $(LINT_PATHS)
