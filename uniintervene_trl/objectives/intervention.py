@@ -31,17 +31,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from torchrl.objectives import LossModule
 
 from .._utils import moved_names
 from ..data.critic_targets import INTERVENTION_TARGET_KEYS
 from ..modules.intervention import INTERVENTION_OUT_KEYS, InterventionNet, make_intervention_module
+from ._keyed import KeyedLossModule
 from .losses import binary_focal_loss
 
 __all__ = [
@@ -100,7 +99,7 @@ class InterventionLossConfig:
     focal_gamma: float = 2.0
 
 
-class InterventionLoss(LossModule):
+class InterventionLoss(KeyedLossModule):
     """The summed intervention loss over a batch of prepared steps (a TorchRL ``LossModule``).
 
     Runs the intervention TensorDict module on (a shallow copy of) the batch and returns a
@@ -186,7 +185,6 @@ class InterventionLoss(LossModule):
         super().__init__()
         self.intervention_network = intervention_network
         self.config = config or InterventionLossConfig()
-        self._in_keys: list[NestedKey] | None = None
         self._out_keys: list[str] | None = None
 
     @classmethod
@@ -226,25 +224,10 @@ class InterventionLoss(LossModule):
         :func:`~uniintervene_trl.modules.intervention.make_intervention_module`)."""
         return {**INTERVENTION_OUT_KEYS, **{r: getattr(self.tensor_keys, r) for r in self._OUTPUT_ROLES}}
 
-    def _forward_value_estimator_keys(self, **kwargs: Any) -> None:
-        # no value estimator: only the keys read change
-        self._in_keys = None
-
     def _set_in_keys(self) -> None:
         tk = self.tensor_keys
         targets = [tk.target_latent, tk.q_target, tk.value_target, tk.risk_target, tk.trigger_label]
         self._in_keys = list(dict.fromkeys([*getattr(self.intervention_network, "in_keys", []), *targets]))
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        """The keys a batch needs: the module's inputs and the targets."""
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values: list[NestedKey]) -> None:
-        self._in_keys = values
 
     @property
     def out_keys(self) -> list[str]:

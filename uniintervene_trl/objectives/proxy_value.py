@@ -41,11 +41,11 @@ import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
-from torchrl.objectives import LossModule
 
 from .._utils import moved_names
 from ..data.value_batches import CANDIDATES_KEY
 from ..modules.value import INSTRUCTION_KEY, make_proxy_value_module, value_in_keys
+from ._keyed import KeyedLossModule
 
 __all__ = [
     "CANDIDATES_KEY",
@@ -92,7 +92,7 @@ class ProxyValueLossConfig:
     label_on_failures: bool = True
 
 
-class ProxyValueLoss(LossModule):
+class ProxyValueLoss(KeyedLossModule):
     """The proxy-value objective of Eq. (vf_proxy) on a TensorDict batch of transitions (a TorchRL ``LossModule``).
 
     The value is a TensorDict module (:func:`~uniintervene_trl.modules.value.make_proxy_value_module`)
@@ -182,7 +182,6 @@ class ProxyValueLoss(LossModule):
         self.config = config or ProxyValueLossConfig()
         self._wrapped = not isinstance(value_network, TensorDictModuleBase)
         self._value_keys = list(in_keys) if in_keys is not None else None
-        self._in_keys: list[NestedKey] | None = None
         self._out_keys: list[str] | None = None
         if self._wrapped:
             self._wrap(value_network, target_net)
@@ -221,7 +220,7 @@ class ProxyValueLoss(LossModule):
         # no value estimator: the wrappers follow the keys, and the keys read change
         if self._wrapped:
             self._wrap(self.net, self.target_net)
-        self._in_keys = None
+        super()._forward_value_estimator_keys(**kwargs)
 
     def _set_in_keys(self) -> None:
         tk, obs = self.tensor_keys, self.value_keys
@@ -231,17 +230,6 @@ class ProxyValueLoss(LossModule):
         if self.config.failure_reward is not None:
             keys.append(("next", *_as_tuple(tk.done)))
         self._in_keys = list(dict.fromkeys(k[0] if isinstance(k, tuple) and len(k) == 1 else k for k in keys))
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        """The keys a batch needs (the CQL candidates are optional)."""
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values: list[NestedKey]) -> None:
-        self._in_keys = values
 
     @property
     def out_keys(self) -> list[str]:

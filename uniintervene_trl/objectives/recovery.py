@@ -13,12 +13,10 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
-from torchrl.objectives import LossModule
 
 from .._keys import (
     GOAL_OBSERVATION_KEY,
@@ -29,13 +27,14 @@ from .._keys import (
 from .._utils import moved_names
 from ..modules.recovery_policy import RecoveryPolicy
 from ..modules.recovery_tokens import teacher_forcing_inputs
+from ._keyed import KeyedLossModule
 
 __all__ = ["RecoveryLoss"]
 
 logger = logging.getLogger(__name__)
 
 
-class RecoveryLoss(LossModule):
+class RecoveryLoss(KeyedLossModule):
     """Per-token cross-entropy of the recovery policy's FAST tokens (Eq. 8), teacher-forced.
 
     Reads the observation, the goal (unless the policy has ``goal=False``), the instruction
@@ -105,7 +104,6 @@ class RecoveryLoss(LossModule):
         self.policy = policy
         self.label_smoothing = float(label_smoothing)
         self.sequence_accuracy = sequence_accuracy
-        self._in_keys: list[NestedKey] | None = None
         self.out_keys = ["loss_recovery", "token_accuracy"] + (["sequence_accuracy"] if sequence_accuracy else [])
 
     def policy_inputs(self, tensordict: TensorDictBase) -> tuple[torch.Tensor | None, ...]:
@@ -116,10 +114,6 @@ class RecoveryLoss(LossModule):
                 tensordict[tk.goal_state] if cfg.goal else None,
                 tensordict[tk.instruction] if cfg.instruction_dim else None)
 
-    def _forward_value_estimator_keys(self, **kwargs: Any) -> None:
-        # no value estimator: only the keys read change
-        self._set_in_keys()
-
     def _set_in_keys(self) -> None:
         tk, cfg = self.tensor_keys, self.policy.config
         keys = [tk.observation]
@@ -128,16 +122,6 @@ class RecoveryLoss(LossModule):
         if cfg.instruction_dim:
             keys.append(tk.instruction)
         self._in_keys = keys + [tk.tokens]
-
-    @property
-    def in_keys(self) -> list[NestedKey]:
-        if self._in_keys is None:
-            self._set_in_keys()
-        return self._in_keys
-
-    @in_keys.setter
-    def in_keys(self, values: list[NestedKey]) -> None:
-        self._in_keys = values
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """The Eq. 8 loss and accuracies of a batch (see the class docstring)."""
