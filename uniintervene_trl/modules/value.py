@@ -209,7 +209,10 @@ class ProxyValue(nn.Module):
 
     def forward(self, *obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The twin heads ``(V1, V2)``, each ``[..., 1]``."""
-        z = self.encoder(*obs)
+        return self.heads_from_latent(self.encoder(*obs))
+
+    def heads_from_latent(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The twin heads ``(V1, V2)`` of an encoder latent ``z`` (for callers that also keep ``z``)."""
         v1, v2 = self.heads[0](z), self.heads[1](z)
         if self._squash:
             return torch.sigmoid(v1), torch.sigmoid(v2)

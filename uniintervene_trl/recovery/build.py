@@ -104,10 +104,7 @@ def score_episodes(net: ProxyValue, dataset: RolloutDataset, split: str | Sequen
                 text = dataset.metas[i].get("instruction", "")
                 obs.set(INSTRUCTION_EMBEDDING_KEY, embedding([text]).expand(obs.shape[0], -1).clone())
             z = net.encoder(*[obs.get(k) for k in in_keys])
-            v1, v2 = net.heads[0](z), net.heads[1](z)
-            if net._squash:
-                v1, v2 = torch.sigmoid(v1), torch.sigmoid(v2)
-            v = torch.minimum(v1, v2).squeeze(-1).numpy().astype(np.float64)
+            v = torch.minimum(*net.heads_from_latent(z)).squeeze(-1).numpy().astype(np.float64)
             obs.set("state", proprio_of(obs.get("observation")))
             prog = ep.get(("next", "progress")).reshape(-1).float().numpy()
             progress = np.concatenate([prog[:1], prog])

@@ -29,9 +29,7 @@ from torch import nn
 from .._keys import (
     GOAL_INDEX_KEY,
     GOAL_KEY,
-    GOAL_OBSERVATION_KEY,
     GOAL_SIMILARITY_KEY,
-    GOAL_STATE_KEY,
     GOAL_VALUE_KEY,
 )
 from .._utils import atomic_dir
@@ -255,12 +253,19 @@ class RecoveryMemory:
         best, idx = sim.masked_fill(same.reshape(sim.shape), float("-inf")).max(-1)
         if bool(torch.isinf(best).any()):
             raise ValueError("a row's episode holds every memory entry: nothing else to retrieve")
-        goal = self.entries.get("goal")[idx]
-        td.set(GOAL_OBSERVATION_KEY, goal.get("observation"))
-        td.set(GOAL_STATE_KEY, goal.get("state"))
-        td.set(GOAL_INDEX_KEY, idx.unsqueeze(-1))
-        td.set(GOAL_SIMILARITY_KEY, best.unsqueeze(-1))
-        return td
+        return self._write_goal(td, idx, best)
+
+    def _write_goal(self, out: TensorDictBase, idx: torch.Tensor, best: torch.Tensor) -> TensorDictBase:
+        """Write the goal keys of entries ``idx`` (cosine ``best``) into ``out`` (batch shape of ``idx``)."""
+        flat = idx.reshape(-1)
+        goal = self.entries.get("goal")[flat].reshape(out.batch_size)
+        for k in goal.keys():  # o_g ("observation"), s_g ("state") and any other goal entry
+            out.set((GOAL_KEY, k), goal.get(k))
+        out.set(GOAL_INDEX_KEY, idx.unsqueeze(-1))
+        out.set(GOAL_SIMILARITY_KEY, best.unsqueeze(-1))
+        if "value_goal" in self.entries.keys():
+            out.set(GOAL_VALUE_KEY, self.entries.get("value_goal")[flat].reshape(*out.batch_size, 1).float())
+        return out
 
     @torch.no_grad()
     def retrieve(self, td: TensorDictBase, *, write: bool = True) -> TensorDictBase:
@@ -272,20 +277,7 @@ class RecoveryMemory:
         ``("recovery_goal", "similarity")`` and ``("recovery_goal", "value")``.
         """
         idx, best = self.lookup(td)
-        goal = self.entries.get("goal")[idx.reshape(-1)].reshape(td.batch_size)
-        out = td if write else TensorDict({}, td.batch_size, device=td.device)
-        out.set(GOAL_OBSERVATION_KEY, goal.get("observation"))
-        if "state" in goal.keys():
-            out.set(GOAL_STATE_KEY, goal.get("state"))
-        for k in goal.keys():
-            if k not in ("observation", "state"):
-                out.set((GOAL_KEY, k), goal.get(k))
-        out.set(GOAL_INDEX_KEY, idx.unsqueeze(-1))
-        out.set(GOAL_SIMILARITY_KEY, best.unsqueeze(-1))
-        if "value_goal" in self.entries.keys():
-            vg = self.entries.get("value_goal")[idx.reshape(-1)].reshape(*td.batch_size, 1)
-            out.set(GOAL_VALUE_KEY, vg.float())
-        return out
+        return self._write_goal(td if write else TensorDict({}, td.batch_size, device=td.device), idx, best)
 
     # ------------------------------------------------------------------- storage
     def save(self, path: str | os.PathLike) -> str:
