@@ -4,13 +4,14 @@
   :func:`load_results`, :func:`format_table1`, :data:`PAPER_TABLE1`;
 * :mod:`~uniintervene_trl.metrics.scores`: :func:`binary_scores`, :func:`auroc`,
   :func:`q_loss`, :func:`trigger_timing`, :func:`choose_online_score`, :func:`spearman`;
+* :mod:`~uniintervene_trl.metrics.agentic`: :func:`chunk_outcomes` (online autonomous recovery);
 * :mod:`~uniintervene_trl.metrics.critic_table`: :func:`format_critic_table`, :data:`PAPER_TABLE2`;
 * :mod:`~uniintervene_trl.metrics.value`: ``episode_values``, ``value_quality`` (the proxy
   value's quality report);
 * :mod:`~uniintervene_trl.metrics.intervention`: ``intervention_metrics``,
   ``trigger_label_report`` (the intervention module's offline metrics).
 
-The first three need numpy only and are imported here; the last two (torch, the networks)
+The first four need numpy only and are imported here; the last two (torch, the networks)
 are resolved on first access, so the light table code (:mod:`uniintervene_trl.tables`) does
 not import torch.
 """
@@ -18,6 +19,7 @@ not import torch.
 from __future__ import annotations
 
 from .._utils import moved_names
+from .agentic import chunk_outcomes
 from .critic_table import PAPER_TABLE2, format_critic_table
 from .protocol import (
     METHOD_NAMES,
@@ -31,6 +33,7 @@ from .protocol import (
 from .scores import auroc, binary_scores, choose_online_score, q_loss, spearman, trigger_timing
 
 __all__ = [
+    "chunk_outcomes",
     "METHOD_NAMES",
     "PAPER_TABLE1",
     "TASK_ORDER",

@@ -3,6 +3,8 @@
 * :mod:`~uniintervene_trl.trainers.hil`: :class:`HILTrainer` (collection, replay, SAC updates);
 * :mod:`~uniintervene_trl.trainers.config`: :class:`HILConfig`, :data:`METHODS`,
   :func:`register_method`;
+* :mod:`~uniintervene_trl.trainers.methods`: :class:`AgenticConfig` and the agentic methods
+  (``uniintervene``, its ablations, ``fa_rl``) registered in :data:`METHODS`;
 * :mod:`~uniintervene_trl.trainers.evaluation`: :func:`evaluate_policy`;
 * :mod:`~uniintervene_trl.trainers.checkpoints`: :class:`CheckpointError`, :func:`load_actor`,
   ``load_learner``;
@@ -27,10 +29,11 @@ from .intervention import (
            fit_normalization,
            train_intervention,
 )
+from .methods import AGENTIC_METHODS, AgenticConfig, agentic_config_for, build_agentic_intervention
 from .recovery import evaluate_recovery_policy, train_recovery_policy
 from .value import ProxyValueTrainConfig, train_proxy_value
 
-__all__ = ["METHODS", "CheckpointError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy",
+__all__ = ["AGENTIC_METHODS", "AgenticConfig", "agentic_config_for", "build_agentic_intervention", "METHODS", "CheckpointError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy",
            "load_actor", "register_method", "InterventionTrainConfig", "evaluate_intervention", "fit_normalization",
            "train_intervention", "ProxyValueTrainConfig", "train_proxy_value", "evaluate_recovery_policy",
            "train_recovery_policy"]

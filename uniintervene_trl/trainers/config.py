@@ -20,11 +20,14 @@ class MethodSpec:
         operator: whether the simulated human takes over.
         route_to_demo: interveners whose transitions also go to the demo buffer.
         transforms: ``(trainer) -> list of extra env transforms`` (e.g. agentic intervention).
+        agentic: the method runs an agentic intervention (its ``transforms`` build one from
+            ``HILConfig.agentic``); the trainer then also evaluates the policy with it on.
     """
 
     operator: bool = True
     route_to_demo: tuple[int, ...] = (HUMAN,)
     transforms: Callable[[Any], list] | None = None
+    agentic: bool = False
 
 
 METHODS: dict[str, MethodSpec] = {
@@ -34,7 +37,7 @@ METHODS: dict[str, MethodSpec] = {
 
 
 def register_method(name: str, spec: MethodSpec) -> None:
-    """Add a training method (later issues: FA-RL, UniIntervene and their ablations)."""
+    """Add a training method (:mod:`~uniintervene_trl.trainers.methods` registers UniIntervene, its ablations and FA-RL)."""
     METHODS[name] = spec
 
 
@@ -80,6 +83,8 @@ class HILConfig:
             :class:`~torchrl.collectors.MultiSyncCollector` with one env per worker.
         worker_frames: env steps of each worker per round (``num_workers > 1``); the actor's
             weights reach the workers between rounds.
+        agentic: :class:`~uniintervene_trl.trainers.methods.AgenticConfig` overrides of an
+            agentic method (artifact paths, ``score``, ``threshold``, ``agent_to_demo``...).
     """
 
     task: str = "PickEggplant"
@@ -110,6 +115,7 @@ class HILConfig:
     progress_bar: bool = True
     num_workers: int = 1
     worker_frames: int = 50
+    agentic: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.num_workers < 1:

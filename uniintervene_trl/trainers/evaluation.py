@@ -13,8 +13,8 @@ __all__ = ["evaluate_policy"]
 
 
 def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 20, seed_offset: int = EVAL_SEED_BASE,
-                    image_size: int = 128, deterministic: bool = True, env_kwargs: dict | None = None
-                    ) -> dict[str, float]:
+                    image_size: int = 128, deterministic: bool = True, env_kwargs: dict | None = None,
+                    transforms: list | None = None) -> dict[str, float]:
     """Success rate of a policy over ``episodes`` held-out seeds, without any takeover.
 
     Seeds ``seed_offset + i`` (default :data:`~uniintervene_trl._keys.EVAL_SEED_BASE`) are never
@@ -24,10 +24,15 @@ def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 2
         ``success_rate``, ``mean_length``, ``episodes``, and the privileged task progress of the
         failed episodes (``failed_max_progress``: mean of each episode's best progress;
         ``failed_final_progress``: mean progress at the last step; ``None`` if none failed), which
-        tells a near miss from a policy that never starts the task.
+        tells a near miss from a policy that never starts the task. With ``transforms`` (e.g.
+        an :class:`~uniintervene_trl.transforms.AgenticIntervention`, the policy "at
+        deployment") also ``agentic_chunks`` (chunks per episode) and ``agentic_steps`` (share
+        of steps the recovery ran).
     """
-    env = make_env(task, obs_mode, image_size=image_size, operator=False, **(env_kwargs or {}))
+    env = make_env(task, obs_mode, image_size=image_size, operator=False, transforms=transforms or [],
+                   **(env_kwargs or {}))
     successes, lengths, best, final = [], [], [], []
+    chunks, agent_steps = 0, 0
     exploration = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     try:
         for i in range(episodes):
@@ -36,13 +41,20 @@ def evaluate_policy(actor, task: str, obs_mode: str = "state", episodes: int = 2
                 td = env.rollout(10_000, actor, break_when_any_done=True)
             successes.append(bool(td["next", "success"].any()))
             lengths.append(td.shape[-1])
+            if ("next", "agentic_fired") in td.keys(True, True):
+                chunks += int(td["next", "agentic_fired"].sum())
+                agent_steps += int((td["next", "intervener"] == 1).sum())
             progress = td["next", "progress"].reshape(-1)
             if not successes[-1]:
                 best.append(float(progress.max()))
                 final.append(float(progress[-1]))
     finally:
         env.close()
-    return {"success_rate": float(np.mean(successes)), "mean_length": float(np.mean(lengths)),
-            "episodes": episodes,
-            "failed_max_progress": float(np.mean(best)) if best else None,
-            "failed_final_progress": float(np.mean(final)) if final else None}
+    res = {"success_rate": float(np.mean(successes)), "mean_length": float(np.mean(lengths)),
+           "episodes": episodes,
+           "failed_max_progress": float(np.mean(best)) if best else None,
+           "failed_final_progress": float(np.mean(final)) if final else None}
+    if transforms:
+        res["agentic_chunks"] = chunks / episodes
+        res["agentic_steps"] = agent_steps / max(sum(lengths), 1)
+    return res

@@ -51,6 +51,7 @@ from ..data.episodes import EpisodeLog, select_transition_keys
 from ..data.nstep import nstep_transitions
 from ..data.replay import AGENT, HUMAN, InterventionReplayBuffer, tag_transitions
 from ..envs import active_action_dims, make_env, task_instruction
+from ..metrics.agentic import chunk_outcomes
 from ..modules.sac import make_sac_modules
 from ..objectives.sac import SACLearner
 from .checkpoints import (
@@ -63,6 +64,7 @@ from .checkpoints import (
 )
 from .config import METHODS, HILConfig, MethodSpec, register_method
 from .evaluation import evaluate_policy
+from .methods import route_to_demo
 
 # the configuration, the method registry, evaluation and checkpoint loading live in
 # config.py, evaluation.py and checkpoints.py; their names stay importable from here
@@ -115,6 +117,8 @@ class HILTrainer:
         self.next_episode_index = 0  # the first episode index no env has used yet
         self.human_steps = 0
         self.agent_steps = 0
+        self.agentic_chunks = 0  # agentic recovery chunks started, and those no takeover followed
+        self.agentic_recovered = 0
         self.history: list[dict] = []
         self.evals: list[dict] = []
         # env (used for specs) and networks
@@ -139,8 +143,8 @@ class HILTrainer:
         self.buffer = InterventionReplayBuffer(
             capacity=cfg.buffer_capacity, batch_size=cfg.sac.batch_size, demo_fraction=cfg.demo_fraction,
             storage=cfg.storage, scratch_dir=os.path.join(run_dir, "replay") if cfg.storage == "disk" else None,
-            route_to_demo=self.method.route_to_demo,
-            demo_only=() if cfg.human_to_online else tuple(w for w in self.method.route_to_demo if w == HUMAN),
+            route_to_demo=route_to_demo(self.method, cfg.agentic),
+            demo_only=() if cfg.human_to_online else (HUMAN,),
         )
         self.episode_log = EpisodeLog(run_dir, self.obs_keys)
         if state is not None:
@@ -232,6 +236,11 @@ class HILTrainer:
     def _store_episode(self, batch: TensorDictBase, index: int) -> TensorDictBase:
         """Tag, store (buffers, episode log) and account one complete episode."""
         batch = tag_transitions(batch)
+        fired = batch.get(("next", "agentic_fired"), None)
+        chunks = chunk_outcomes(batch["intervener"].reshape(-1).tolist(), fired.reshape(-1).tolist()) \
+            if fired is not None else {"chunks": 0, "recovered": 0}
+        self.agentic_chunks += chunks["chunks"]
+        self.agentic_recovered += chunks["recovered"]
         episode = select_transition_keys(batch, self.obs_keys)
         self.buffer.extend(self._nstep(episode))
         n = episode.shape[0]
@@ -248,8 +257,8 @@ class HILTrainer:
                 "episode_index": index, "seed": _episode_seed(self.config.seed, index)}
         self.episode_log.append(episode, meta)
         row = {"episode": self.episodes, "env_step": self.env_steps, "return": ret, "success": float(success),
-               "length": n, "human_steps": human, "agent_steps": agent,
-               "running_ir": self.human_steps / max(self.env_steps, 1)}
+               "length": n, "human_steps": human, "agent_steps": agent, "agentic_chunks": chunks["chunks"],
+               "agentic_recovered": chunks["recovered"], "running_ir": self.human_steps / max(self.env_steps, 1)}
         self.history.append(row)
         if self.config.log_every_episode:
             self.logger.log_metrics({f"train/{k}": v for k, v in row.items() if k != "episode"}, step=self.env_steps)
@@ -278,12 +287,21 @@ class HILTrainer:
             metrics = self.learner.update(self.buffer.sample)
         return metrics
 
-    def evaluate(self, episodes: int | None = None) -> dict[str, float]:
-        """SR of the deterministic actor on held-out seeds, no takeovers."""
+    def evaluate(self, episodes: int | None = None, agentic: bool = False) -> dict[str, float]:
+        """SR of the deterministic actor on held-out seeds, no takeovers.
+
+        Args:
+            episodes: episodes (default ``eval_episodes``).
+            agentic: with the method's agentic intervention on ("at deployment", paper Sec. 3.1);
+                its chunks per episode and agentic steps are reported too.
+        """
+        transforms = self.method.transforms(self) if agentic and self.method.agentic else None
         res = evaluate_policy(self.actor, self.config.task, self.config.obs_mode,
                               episodes or self.config.eval_episodes, image_size=self.config.image_size,
-                              env_kwargs=self.config.env_kwargs)
+                              env_kwargs=self.config.env_kwargs, transforms=transforms)
         res["env_step"] = self.env_steps
+        if transforms is not None:
+            return res
         self.evals.append(res)
         self.logger.log_metrics({"eval/success_rate": res["success_rate"]}, step=self.env_steps)
         return res
@@ -317,6 +335,8 @@ class HILTrainer:
             self.close()
         self.save_checkpoint()
         final = self.evaluate()
+        if self.method.agentic:
+            final = {**final, "agentic": self.evaluate(agentic=True)}
         summary = self.summary(final)
         with open(os.path.join(self.run_dir, "results.json"), "w") as f:
             json.dump(summary, f, indent=2)
@@ -328,7 +348,11 @@ class HILTrainer:
         ir = [sum(h["human_steps"] for h in t) / max(sum(h["length"] for h in t), 1) for t in thirds]
         return {"task": self.config.task, "method": self.config.method, "seed": self.config.seed,
                 "env_steps": self.env_steps, "episodes": self.episodes, "human_steps": self.human_steps,
-                "agent_steps": self.agent_steps, "ir": self.human_steps / max(self.env_steps, 1),
+                "agent_steps": self.agent_steps, "agentic_chunks": self.agentic_chunks,
+                "agentic_recovered": self.agentic_recovered,
+                "recovery_rate": self.agentic_recovered / self.agentic_chunks if self.agentic_chunks else None,
+                "triggers_per_episode": self.agentic_chunks / n if n else 0.0,
+                "ir": self.human_steps / max(self.env_steps, 1),
                 "ir_thirds": ir, "train_success": float(np.mean([h["success"] for h in self.history])) if n else 0.0,
                 "final_eval": final_eval, "evals": self.evals}
 
@@ -349,6 +373,7 @@ class HILTrainer:
             "optim": {k: o.state_dict() for k, o in self.learner.optimizers().items()},
             "counters": {"env_steps": self.env_steps, "episodes": self.episodes, "human_steps": self.human_steps,
                          "agent_steps": self.agent_steps, "num_updates": self.learner.num_updates,
+                         "agentic_chunks": self.agentic_chunks, "agentic_recovered": self.agentic_recovered,
                          "next_episode_index": self.next_episode_index},
             "history": json.dumps(self.history),
             "evals": json.dumps(self.evals),
@@ -376,6 +401,8 @@ class HILTrainer:
         c = state["counters"]
         self.env_steps, self.episodes = int(c["env_steps"]), int(c["episodes"])
         self.human_steps, self.agent_steps = int(c["human_steps"]), int(c["agent_steps"])
+        self.agentic_chunks = int(c.get("agentic_chunks", 0))
+        self.agentic_recovered = int(c.get("agentic_recovered", 0))
         # runs checkpointed before multi-worker collection used episode indices 0..episodes-1
         self.next_episode_index = int(c.get("next_episode_index", self.episodes))
         self.learner.num_updates = int(c["num_updates"])

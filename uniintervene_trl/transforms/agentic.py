@@ -52,6 +52,7 @@ from .._keys import (
     EXECUTED_ACTION_KEY,
     GOAL_INDEX_KEY,
     INTERVENER_KEY,
+    OBSERVATION_KEY,
     POLICY_ACTION_KEY,
     RECOVERY_CHUNK_KEY,
     Intervener,
@@ -157,6 +158,10 @@ class AgenticIntervention(Transform):
         suppress_after_human: do not score on the step right after a human step (the
             operator is most likely still in control; an agentic chunk would be aborted).
         write_executed_action: overwrite the root ``action`` in place with the executed one.
+        previous_observation_key: where the intervention module finds ``o_{t-1}`` (the
+            observation of the previous step; ``o_0`` right after a reset), e.g.
+            ``"previous_observation"`` for FA-RL's two-frame failure predictor; ``None``
+            (default): not kept.
         record_keys: more ``[*B, 1]`` outputs of the intervention module to write per step,
             NaN where not scored (e.g. ``("risk", "trigger_score")``: the paper's
             ``sigmoid(R_hat)`` is ``sigmoid(risk)``; compare both online).
@@ -195,6 +200,7 @@ class AgenticIntervention(Transform):
         cooldown: int = 0,
         suppress_after_human: bool = True,
         write_executed_action: bool = True,
+        previous_observation_key: NestedKey | None = None,
         record_keys: Sequence[NestedKey] = (),
         score_key: NestedKey = INTERVENTION_SCORE_KEY,
         value_key: NestedKey = VALUE_KEY,
@@ -227,8 +233,9 @@ class AgenticIntervention(Transform):
         self.goal_index_key, self.action_key = goal_index_key, action_key
         self.intervener_key, self.policy_action_key = intervener_key, policy_action_key
         self.executed_action_key = executed_action_key
+        self.previous_observation_key = previous_observation_key
         # per-env state, flat over the env batch ([N] with N = batch numel, 1 for batch [])
-        for name in ("_hist", "_lo", "_hi", "_chunk", "_cursor", "_cool", "_goal", "_last_human"):
+        for name in ("_hist", "_lo", "_hi", "_chunk", "_cursor", "_cool", "_goal", "_last_human", "_prev_obs"):
             self.register_buffer(name, None, persistent=False)
         self._pending: dict[str, torch.Tensor] | None = None
         self._root_action: torch.Tensor | None = None
@@ -283,6 +290,12 @@ class AgenticIntervention(Transform):
         self._cool = torch.where(mask, torch.zeros_like(self._cool), self._cool)
         self._goal = torch.where(mask, torch.full_like(self._goal, -1), self._goal)
         self._last_human = self._last_human & ~mask
+        if self.previous_observation_key is not None:
+            obs = tensordict_reset.get(OBSERVATION_KEY).reshape(n, -1).to(self._hist.device)
+            if self._prev_obs is None or self._prev_obs.shape != obs.shape:
+                self._prev_obs = obs.clone()
+            else:
+                self._prev_obs = torch.where(mask[:, None], obs, self._prev_obs)
         action = self.parent.full_action_spec[self.action_key]
         tensordict_reset.set(self.value_key, v.reshape(*shape, 1).to(device))
         for key in (self.score_key, *self.record_keys):
@@ -348,6 +361,8 @@ class AgenticIntervention(Transform):
             work = flat[idx]
             work.set(VALUE_HISTORY_KEY, self._normalized_history()[idx])
             work.set(self.action_key, policy[idx].to(action.dtype))
+            if self.previous_observation_key is not None:
+                work.set(self.previous_observation_key, self._prev_obs[idx].to(work.get(OBSERVATION_KEY)))
             with torch.no_grad():
                 out = self.intervention(work)
             s = out.get(self.score_key).reshape(-1).to(torch.float32).to(dev)
@@ -413,6 +428,8 @@ class AgenticIntervention(Transform):
         self._lo = torch.minimum(self._lo, v)
         self._hi = torch.maximum(self._hi, v)
         next_tensordict.set(self.value_key, v.reshape(*shape, 1).to(out_dev))
+        if self.previous_observation_key is not None:  # o_t is the previous observation of step t + 1
+            self._prev_obs = tensordict.get(OBSERVATION_KEY).reshape(n, -1).to(dev).clone()
         next_tensordict.set(self.score_key, p["score"].reshape(*shape, 1).to(out_dev))
         for key, val in p["recorded"].items():
             next_tensordict.set(key, val.reshape(*shape, 1).to(out_dev))
