@@ -175,7 +175,10 @@ def run_record(summary: Mapping, *, config: Mapping, default_config: Mapping, wa
     extra fields ``human_steps``, ``episodes``, ``evals`` (``[{"env_step", "sr"}]``). A BC result
     has no ``env_steps``: pass ``steps`` (its gradient steps) and ``steps_unit="gradient_steps"``;
     its ``ir``, ``ir_thirds`` and ``training_success`` are ``None``. Both give ``sr`` and
-    ``failed_max_progress`` from ``final_eval``, and ``date`` (UTC, ISO 8601).
+    ``failed_max_progress`` from ``final_eval``, and ``date`` (UTC, ISO 8601). An agentic run
+    (``final_eval["agentic"]``: the evaluation with the agentic module on) adds
+    ``agentic_steps``, ``agentic_chunks``, ``recovery_rate`` (online: chunks no takeover
+    followed within 20 steps), ``triggers_per_episode``, ``sr_agentic`` and ``agentic_eval``.
 
     Args:
         summary: ``task``, ``method``, ``seed``, ``final_eval`` (``success_rate``), and for HIL
@@ -231,6 +234,14 @@ def run_record(summary: Mapping, *, config: Mapping, default_config: Mapping, wa
     for key in ("human_steps", "episodes"):
         if summary.get(key) is not None:
             record[key] = int(summary[key])
+    agentic = final.get("agentic")
+    if agentic is not None:  # an agentic method (issue 13): its online and deployment numbers
+        record["agentic_steps"] = int(summary.get("agent_steps", 0))
+        record["agentic_chunks"] = int(summary.get("agentic_chunks", 0))
+        record["recovery_rate"] = summary.get("recovery_rate")
+        record["triggers_per_episode"] = summary.get("triggers_per_episode")
+        record["sr_agentic"] = float(agentic["success_rate"])
+        record["agentic_eval"] = {k: agentic.get(k) for k in ("agentic_chunks", "agentic_steps", "failed_max_progress")}
     if summary.get("evals"):
         record["evals"] = [{"env_step": int(e["env_step"]), "sr": float(e["success_rate"])} for e in summary["evals"]]
     record.update(extra)
