@@ -1,7 +1,8 @@
 """TorchRL side of the UR7e tasks: ``make_env`` builds a ``TransformedEnv`` over ``GymEnv``.
 
 The env reads ``success``, ``progress``, ``intervener``, ``policy_action``,
-``executed_action``, ``sim_error`` and ``unsafe`` from the Gymnasium ``info`` into the
+``executed_action``, ``sim_error``, ``unsafe`` and ``failure`` (any of the task's discrete
+failure events, :attr:`ur7e_envs.base.UR7eTaskEnv.FAILURE_FLAGS`) from the Gymnasium ``info`` into the
 tensordict (under ``"next"`` after a step), and applies the standard transforms
 ``InitTracker``, ``StepCounter``, ``RewardSum``, ``DoubleToFloat`` and, in pixel modes,
 ``ToTensorImage`` on ``pixels_scene`` / ``pixels_wrist`` (uint8 HWC -> float CHW in [0, 1]).
@@ -54,6 +55,7 @@ INFO_KEYS: tuple[str, ...] = (
     EXECUTED_ACTION_KEY,
     "sim_error",
     "unsafe",
+    "failure",
 )
 
 
@@ -111,6 +113,7 @@ def info_spec(action_dim: int = 7) -> Composite:
         executed_action=Unbounded(shape=(action_dim,), dtype=torch.float32),
         sim_error=Binary(n=1, shape=(1,), dtype=torch.bool),
         unsafe=Binary(n=1, shape=(1,), dtype=torch.bool),
+        failure=Binary(n=1, shape=(1,), dtype=torch.bool),
     )
 
 

@@ -18,7 +18,10 @@ for a tool pointing down happens every few steps), TCP linear velocity (3), TCP 
 velocity (3), gripper width (1), wrist force / 10 N (3), wrist torque / 1 N m (3).
 
 ``info`` always carries ``success``, ``progress`` (privileged, never in the observation),
-``sim_error``, the task's failure flags and ``instruction``. MuJoCo instability (a solver
+``sim_error``, the task's failure flags, ``failure`` and ``instruction``. ``failure`` is
+``True`` when any of the task's discrete failure events (:attr:`UR7eTaskEnv.FAILURE_FLAGS`,
+a subset of its flags) holds on the step (the labels of the FA-RL baseline's failure
+predictor, :mod:`uniintervene_trl.data.failure_events`). MuJoCo instability (a solver
 warning or a non-finite state) ends the episode as truncated with ``info["sim_error"] =
 True`` and returns the last valid observation.
 
@@ -122,6 +125,8 @@ class UR7eTaskEnv(SnapshotMixin, gym.Env, abc.ABC):
     uses_gripper: ClassVar[bool] = True
     #: physics steps run in Python one by one and ``_substep`` is called after each
     needs_substep_hook: ClassVar[bool] = False
+    #: the task's discrete failure events: the boolean flags whose OR is ``info["failure"]``
+    FAILURE_FLAGS: ClassVar[tuple[str, ...]] = ()
     #: ``(position, look-at point)`` of the third-person camera (``None``: the default view)
     scene_camera: ClassVar[tuple[tuple[float, float, float], tuple[float, float, float]] | None] = None
 
@@ -325,6 +330,7 @@ class UR7eTaskEnv(SnapshotMixin, gym.Env, abc.ABC):
             "instruction": self.instruction,
         }
         info.update(s.flags)
+        info["failure"] = any(bool(s.flags.get(k, False)) for k in self.FAILURE_FLAGS)
         return info
 
     # ------------------------------------------------------------------- API

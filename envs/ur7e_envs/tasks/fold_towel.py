@@ -100,6 +100,7 @@ class FoldTowelEnv(UR7eTaskEnv):
     ``mirror_error`` [m], ``layering_ok`` (the moving half lies above the static half),
     ``towel_dragged`` (static half moved more than 3 cm on average from its reset place),
     ``static_shift`` [m], ``flat_error`` (worst static corner vs. a flat towel) [m].
+    ``info["failure"]`` is ``towel_dragged`` (:attr:`FAILURE_FLAGS`).
 
     State features (15): the four corner vertex positions ``c0, A, B, c1`` (12) and the
     towel centre (mean vertex position, 3).
@@ -114,6 +115,8 @@ class FoldTowelEnv(UR7eTaskEnv):
     """
 
     task_name: ClassVar[str] = "FoldTowel"
+    #: the discrete failure events whose OR is ``info["failure"]``
+    FAILURE_FLAGS: ClassVar[tuple[str, ...]] = ("towel_dragged",)
     instruction: ClassVar[str] = (
         "fold the towel diagonally, laying one corner onto the opposite corner"
     )

@@ -24,6 +24,7 @@ and its centre is lifted >= 10 cm above its resting height, with every distracto
 2 cm from its reset position. Failure flags in ``info``: ``distractor_displaced`` (also sets
 ``unsafe``), ``eggplant_dropped`` (it was lifted >= 3 cm in the hand and is no longer
 grasped), ``max_distractor_displacement`` [m]; stage flags ``grasped`` and ``lift`` [m].
+``info["failure"]``: ``distractor_displaced`` or ``eggplant_dropped`` (``FAILURE_FLAGS``).
 
 Progress (privileged, notes/mujoco.md section 7)::
 
@@ -42,6 +43,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -181,6 +183,8 @@ class PickEggplantEnv(UR7eTaskEnv):
     """
 
     task_name = "PickEggplant"
+    #: the discrete failure events whose OR is ``info["failure"]``
+    FAILURE_FLAGS: ClassVar[tuple[str, ...]] = ("distractor_displaced", "eggplant_dropped")
     instruction = "pick up the eggplant and lift it, leaving the other objects undisturbed"
     horizon = 100
     scene_camera = SCENE_CAMERA

@@ -52,13 +52,15 @@ latched.
 Failure flags in ``info``: ``near_miss`` (inside the slot on the plunger, not latched),
 ``misaligned`` (module on top of the slot, blocked by the walls), ``module_dropped``,
 ``plunger_travel`` (mm), ``contact_force`` (N, module/gripper on the fixture) and ``unsafe``
-(contact force above 60 N).
+(contact force above 60 N). ``info["failure"]``: ``near_miss``, ``misaligned`` or
+``module_dropped`` (``FAILURE_FLAGS``).
 """
 
 from __future__ import annotations
 
 import logging
 import math
+from typing import ClassVar
 
 import mujoco
 import numpy as np
@@ -144,6 +146,8 @@ class RAMInsertionEnv(HeldToolTaskEnv):
     """
 
     task_name = "RAMInsertion"
+    #: the discrete failure events whose OR is ``info["failure"]``
+    FAILURE_FLAGS: ClassVar[tuple[str, ...]] = ("near_miss", "misaligned", "module_dropped")
     instruction = "Insert the RAM module into the slot and press it down until it latches."
     horizon = 100
     scene_camera = ((0.78, -0.48, 0.3), (0.48, 0.0, 0.035))

@@ -1,7 +1,8 @@
 """Reach: the smallest UR7e task, a template for new tasks and a fast fixture for tests.
 
 Not one of the paper's five tasks. The TCP must reach a randomized goal point (within
-1 cm). Progress is the fraction of the initial distance covered.
+1 cm). Progress is the fraction of the initial distance covered. It has no failure events
+(``FAILURE_FLAGS = ()``: ``info["failure"]`` is always ``False``).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ class ReachEnv(UR7eTaskEnv):
     """
 
     task_name: ClassVar[str] = "Reach"
+    #: the discrete failure events whose OR is ``info["failure"]``
+    FAILURE_FLAGS: ClassVar[tuple[str, ...]] = ()
     instruction: ClassVar[str] = "move the gripper to the target point"
     horizon: ClassVar[int] = 50
     default_control: ClassVar[ControlConfig] = ControlConfig()

@@ -50,6 +50,7 @@ deg) + 0.4 * depth / 18 mm``, where ``d`` is the distance of the plug tip to the
 ``0.5 * that + 0.1 * (1 - tanh(10 g))`` with ``g`` the distance of the TCP to the grasp
 pose, so dropping the plug is a regression and re-grasping it shows progress.
 
+``info["failure"]`` (``FAILURE_FLAGS``): ``jammed``, ``plug_dropped`` or ``tube_buckled``.
 Failure / stage flags in ``info``: ``plug_held``, ``jammed`` (plug pressed on the port, not
 descending, and either off the hole, i.e. on the rim / chamfer / top with the lateral error
 above the clearance, or wedged in it tilted by more than 2 deg), ``plug_dropped`` (not held

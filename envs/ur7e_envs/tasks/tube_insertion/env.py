@@ -82,6 +82,8 @@ class TubeInsertionEnv(TubeInsertionExpert, HeldToolTaskEnv):
     """
 
     task_name: ClassVar[str] = "TubeInsertion"
+    #: the discrete failure events whose OR is ``info["failure"]``
+    FAILURE_FLAGS: ClassVar[tuple[str, ...]] = ("jammed", "plug_dropped", "tube_buckled")
     instruction: ClassVar[str] = "Insert the plug at the end of the tube into the port."
     horizon: ClassVar[int] = 120
     scene_camera: ClassVar[tuple] = ((0.92, -0.30, 0.30), (0.48, 0.02, 0.06))

@@ -17,6 +17,8 @@ after notes/mujoco.md section 5:
   ``CLEAR_GAP`` of the face plane) *and* the eraser-board normal force averaged over the
   control period is in the band ``[F_MIN, F_MAX]``; cleared markers turn transparent.
 
+``info["failure"]`` (``FAILURE_FLAGS``): ``over_force`` or ``lost_contact``.
+
 Over-force: a control step whose averaged normal force exceeds ``F_MAX`` is a safety
 violation (``info["unsafe"]``, ``over_force``; counted in ``over_force_steps``) and clears
 nothing, but does not fail the episode: the simulated operator takes over at once (after its

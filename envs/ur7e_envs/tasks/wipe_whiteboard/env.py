@@ -104,6 +104,8 @@ class WipeWhiteboardEnv(WipeWhiteboardExpert, HeldToolTaskEnv):
     """
 
     task_name: ClassVar[str] = "WipeWhiteboard"
+    #: the discrete failure events whose OR is ``info["failure"]``
+    FAILURE_FLAGS: ClassVar[tuple[str, ...]] = ("over_force", "lost_contact")
     instruction: ClassVar[str] = "wipe the marked region off the whiteboard with the eraser"
     horizon: ClassVar[int] = 200
     scene_camera: ClassVar[tuple] = ((0.25, -0.75, 0.62), (0.6, 0.0, 0.2))
