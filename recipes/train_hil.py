@@ -5,7 +5,10 @@
 
 Each run writes ``<out>/<method>/<task>/seed_<s>/``: ``config.json``, CSV logs, the episode log
 (``episodes/``, the prior-rollouts dataset), ``checkpoints/latest`` and ``results.json``.
-``--resume`` continues interrupted runs from their latest checkpoint.
+``--resume`` continues interrupted runs from their latest checkpoint. Agentic methods
+(``uniintervene``, its ablations, ``fa_rl``) load their frozen components from the layout of
+``AgenticConfig`` (``runs/value/<task>/value``, ...); ``--agentic '{"root": "outputs/demo"}'``
+overrides its fields (``HILConfig.agentic``).
 
 Every finished run appends its record (method, task, seed, steps, SR, IR, IR by thirds,
 training success, wall-clock, non-default config, git commit) to ``--results``
@@ -36,6 +39,7 @@ from ur7e_envs.types import OBS_MODES  # noqa: E402
 from uniintervene_trl.objectives import SACConfig  # noqa: E402
 from uniintervene_trl.results import DEFAULT_RESULTS, append_run, git_commit, run_record  # noqa: E402
 from uniintervene_trl.trainers import METHODS, HILConfig, HILTrainer  # noqa: E402
+from uniintervene_trl.trainers.methods import AGENTIC_METHODS, agentic_config_for  # noqa: E402
 
 BOOL = "bool"
 #: (flag, dataclass, field, type or BOOL, choices, help); flags not given leave the field at its default
@@ -89,6 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--env-kwargs", default="{}", help='task constructor arguments as JSON, e.g. \'{"allow_release": false}\'')
     p.add_argument("--operator", default=None,
                    help='OperatorConfig overrides as JSON (HILConfig.operator), e.g. \'{"patience": 10}\'')
+    p.add_argument("--agentic", default=None,
+                   help='AgenticConfig overrides as JSON (HILConfig.agentic; agentic methods), e.g. \'{"root": "outputs/demo"}\'')
     p.add_argument("--results", default=DEFAULT_RESULTS,
                    help="JSON list each finished run appends its record to ('' for none; default %(default)s)")
     for flag, cls, name, typ, choices, text in CONFIG_FLAGS:
@@ -137,6 +143,14 @@ def main() -> None:
         if unknown:
             p.error(f"--operator: unknown OperatorConfig field(s) {', '.join(unknown)} (known: {', '.join(known)})")
         hil_kw["operator"] = operator
+    if args.agentic is not None:
+        agentic = _json_dict(p, "--agentic", args.agentic)
+        if args.method in AGENTIC_METHODS:
+            try:
+                agentic_config_for(args.method, agentic)
+            except (TypeError, ValueError) as e:
+                p.error(f"--agentic: {e}")
+        hil_kw["agentic"] = agentic
     try:
         sac = SACConfig(**sac_kw)
         HILConfig(sac=sac, env_kwargs=env_kwargs, **hil_kw)  # validate once, before any run starts
