@@ -13,7 +13,7 @@
 4. trains the predictor (BCE) and the regressor (Huber) on the 80/10/10 episode split
    (:mod:`uniintervene_trl.trainers.fa_rl`), writes the artifact
    (``--out``: ``predictor/``, ``recovery/``; what ``load_fa_rl`` and method ``fa_rl`` read)
-   and ``metrics.json``; with ``--results``, upserts the task's record there.
+   ``metrics.json`` and ``failure_labels.npz`` (``--labels`` reuses it: no replay); with ``--results``, upserts the task's record there.
 
 Deviations from the paper: one model per task (the paper trains one multitask model), state
 mode only (MLPs over the state vector instead of ResNet-18 / EfficientNet-B0 over images).
@@ -33,7 +33,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import torch  # noqa: E402
 
 from uniintervene_trl.data import RolloutDataset, SplitConfig  # noqa: E402
-from uniintervene_trl.data.failure_events import label_failure_events  # noqa: E402
+from uniintervene_trl.data.failure_events import FailureEvents, label_failure_events  # noqa: E402
 from uniintervene_trl.modules.fa_rl import save_fa_rl  # noqa: E402
 from uniintervene_trl.modules.value import load_proxy_value  # noqa: E402
 from uniintervene_trl.results import upsert_recovery_result  # noqa: E402
@@ -54,6 +54,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--out", required=True, help="the FA-RL artifact folder (e.g. runs/fa_rl/<Task>)")
     p.add_argument("--results", default=None, help="JSON list to upsert the task's record into")
     p.add_argument("--max-episodes", type=int, default=None, help="replay at most this many episodes (seeded)")
+    p.add_argument("--labels", default=None, help="reuse the failure labels a previous run wrote "
+                   "(<out>/failure_labels.npz) instead of replaying")
     p.add_argument("--predictor-steps", type=int, default=FARLConfig.predictor_steps)
     p.add_argument("--recovery-steps", type=int, default=FARLConfig.recovery_steps)
     p.add_argument("--hidden", type=int, nargs="+", default=list(FARLConfig.predictor_hidden))
@@ -76,8 +78,17 @@ def main(argv: list[str] | None = None) -> dict:
     if args.max_episodes is not None and args.max_episodes < len(dataset):
         g = torch.Generator().manual_seed(args.seed)
         ids = sorted(torch.randperm(len(dataset), generator=g)[:args.max_episodes].tolist())
+    keys = [f"{m.get('run', '')}/{m.get('episode', '')}/{m.get('seed')}" for m in dataset.metas]
     t0 = time.perf_counter()
-    events = label_failure_events(dataset, task, horizon=args.horizon, episode_ids=ids)
+    if args.labels:
+        events = FailureEvents.load(args.labels, keys)
+        if ids is not None:
+            keep = set(ids)
+            events.failure = {i: v for i, v in events.failure.items() if i in keep}
+            events.labels = {i: v for i, v in events.labels.items() if i in keep}
+            events.drifted = [i for i in events.drifted if i in keep]
+    else:
+        events = label_failure_events(dataset, task, horizon=args.horizon, episode_ids=ids)
     replay_s = time.perf_counter() - t0
     summary = events.summary()
     logger.info("%s: replayed %d episodes in %.0f s (%d drifted, %d without seed), label positive rate %.3f",
@@ -94,6 +105,7 @@ def main(argv: list[str] | None = None) -> dict:
     provenance = {"task": task, "episode_dirs": dirs, "value": value_path, "episodes_replayed": len(ids or dataset),
                   "labels": summary, "replay_seconds": replay_s}
     save_fa_rl(args.out, result.predictor, result.recovery, {**provenance, "config": m["config"]})
+    events.save(os.path.join(args.out, "failure_labels.npz"), keys)
     with open(os.path.join(args.out, "metrics.json"), "w") as f:
         json.dump({**provenance, **m}, f, indent=1, default=str)
     val, test = m.get("val", {}), m.get("test", {})

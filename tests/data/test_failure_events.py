@@ -10,6 +10,7 @@ from tensordict import TensorDict
 
 from uniintervene_trl.data import RolloutDataset
 from uniintervene_trl.data.failure_events import (
+    FailureEvents,
     failure_lookahead_labels,
     failure_onsets,
     label_failure_events,
@@ -98,6 +99,16 @@ def test_label_failure_events_dataset(tmp_path):
     assert s["episodes"] == 3 and s["drifted"] == 0 and s["positive_rate"] == 0.0
     td = ev.annotate(ds, 0)
     assert td["failure_label"].shape == (td.shape[0], 1)
+    # save / load round trip keyed by identity (here on a reordered dataset)
+    keys = [f"ep{i}" for i in range(len(ds))]
+    ev.failure[1] = np.arange(ev.failure[1].size) % 3 == 0
+    ev.drifted.append(2)
+    del ev.failure[2], ev.labels[2]
+    ev.save(str(tmp_path / "labels.npz"), keys)
+    back = FailureEvents.load(str(tmp_path / "labels.npz"), keys[::-1])
+    assert sorted(back.labels) == [1, 2] and back.drifted == [0]
+    np.testing.assert_array_equal(back.failure[1], ev.failure[1])
+    np.testing.assert_array_equal(back.labels[2], ev.labels[0])
 
 
 if __name__ == "__main__":

@@ -32,7 +32,7 @@ def test_train_fa_rl_recipe_and_agentic_method(tmp_path):
                            "--hidden", "16"], cwd=str(tmp_path), env=env, capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
-    assert sorted(os.listdir(out)) == ["metrics.json", "predictor", "recovery"]
+    assert sorted(os.listdir(out)) == ["failure_labels.npz", "metrics.json", "predictor", "recovery"]
     with open(out / "metrics.json") as f:
         metrics = json.load(f)
     assert metrics["labels"]["episodes"] + metrics["labels"]["drifted"] == 4

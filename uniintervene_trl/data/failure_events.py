@@ -154,6 +154,32 @@ class FailureEvents:
                 "episodes_with_failure": sum(bool(v.any()) for v in self.failure.values()),
                 "events_per_episode": events / n if n else 0.0}
 
+    def save(self, path: str, identities: Sequence[str]) -> None:
+        """Write the flags and labels to ``path`` (``.npz``), keyed by the episodes' identities (``identities[i]`` of episode ``i``)."""
+        ids = sorted(self.failure)
+        np.savez_compressed(path, identities=np.array([identities[i] for i in ids]), horizon=self.horizon,
+                            lengths=np.array([self.failure[i].size for i in ids], dtype=np.int64),
+                            failure=np.concatenate([self.failure[i] for i in ids]) if ids else np.zeros(0, bool),
+                            labels=np.concatenate([self.labels[i] for i in ids]) if ids else np.zeros(0, bool),
+                            drifted=np.array([identities[i] for i in self.drifted]),
+                            no_seed=np.array([identities[i] for i in self.no_seed]))
+
+    @classmethod
+    def load(cls, path: str, identities: Sequence[str]) -> FailureEvents:
+        """Read a :meth:`save` file back onto the episodes of ``identities`` (episodes it does not cover are left out)."""
+        z = np.load(path)
+        index = {ident: i for i, ident in enumerate(identities)}
+        out = cls(horizon=int(z["horizon"]))
+        bounds = np.concatenate([[0], np.cumsum(z["lengths"])])
+        for k, ident in enumerate(z["identities"].tolist()):
+            if ident in index:
+                i = index[ident]
+                out.failure[i] = z["failure"][bounds[k]:bounds[k + 1]].astype(bool)
+                out.labels[i] = z["labels"][bounds[k]:bounds[k + 1]].astype(bool)
+        out.drifted = [index[x] for x in z["drifted"].tolist() if x in index]
+        out.no_seed = [index[x] for x in z["no_seed"].tolist() if x in index]
+        return out
+
     def annotate(self, dataset: RolloutDataset, episode_id: int) -> TensorDictBase | None:
         """The episode with ``failure`` and ``failure_label`` (``[T, 1]`` bool) set; ``None`` if skipped."""
         if episode_id not in self.labels:

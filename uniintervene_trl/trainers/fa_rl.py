@@ -97,7 +97,7 @@ class FARLConfig:
     huber_delta: float = 1.0
     human_recovery: bool = True
     min_recovery_rows: int = 64
-    eval_every: int = 250
+    eval_every: int = 50
     threshold: float = 0.5
     seed: int = 0
 
