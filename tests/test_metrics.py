@@ -115,7 +115,8 @@ def test_table1_from_run_records():
     assert cells[1:3] == ["75* / 90", "35.0 / 28.7"]  # mean SR of 0.5 and 1.0; IR pooled 1400 / 4000
     assert cells[3:5] == ["-- / 60", "-- / 30.2"]  # no TubeInsertion runs
     assert cells[5:7] == ["25 / 85", "50.0 / 32.3"]  # 3 seeds: no *
-    assert cells[-2:] == ["50", "42.5"]  # averages over the tasks with runs: (75 + 25) / 2, (35 + 50) / 2
+    # averages over the tasks with runs: (75 + 25) / 2, (35 + 50) / 2; the paper's over its five tasks
+    assert cells[-2:] == ["50 / 81", "42.5 / 34.3"]
     assert bc.startswith("| BC (pi0.5-SFT row) | 35* / 95 | -- / -- |")
     assert len(lines) == 6  # header, rule, 2 methods, blank, footnote
     only = format_table1_runs(runs, ["hil_serl", "uniintervene"]).splitlines()

@@ -3,6 +3,9 @@
 * :func:`format_table1_runs`: the paper's Table 1 layout, ours / paper per task; SR is the
   mean over seeds of the final evaluation SR, IR is pooled over the seeds (human steps / all
   steps: a ratio of sums, :func:`~uniintervene_trl.metrics.intervention_rate`).
+* :func:`format_agentic_table`: the agentic runs (UniIntervene, its ablations, FA-RL) beside
+  HIL-SERL: SR alone / with the module, IR and its ratio, triggers, online recovery rate;
+* :func:`format_table2`: the paper's Table 2 (ablations on PickEggplant + RAMInsertion);
 * :func:`format_seed_table`: the per-seed details of one method (SR, IR by thirds of
   training, training success, best progress of failed evaluation episodes, wall-clock).
 
@@ -19,7 +22,8 @@ import numpy as np
 from .metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
 
 __all__ = ["METHOD_ORDER", "PAPER_RETRIEVAL", "aggregate_records", "format_table1_runs", "format_seed_table",
-           "settings_note", "format_recovery_tables"]
+           "settings_note", "format_recovery_tables", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
+           "critic_variant_metrics", "format_agentic_table", "format_table2"]
 
 #: the row order of Table 1 (other methods follow in name order)
 METHOD_ORDER = tuple(PAPER_TABLE1)
@@ -230,3 +234,138 @@ def _policy_table(recs: Sequence[Mapping]) -> list[str]:
                    f"**{_f(r.get('recovery_rate'), '.2f')}** | {_f(b.get('zero'), '.2f')} | {_f(b.get('logged'), '.2f')} | "
                    f"{_f(b.get('no_goal'), '.2f')} | {_f(r.get('expert_rate'), '.2f')} | {r.get('recovery_states', '–')} |")
     return out
+
+
+# ------------------------------------------------------------------ online agentic methods (issue 13)
+#: Table 2 of the paper, online columns (two-task means, PickEggplant + RAMInsertion): variant -> (SR %, IR %)
+PAPER_TABLE2_ONLINE: dict[str, tuple[float, float]] = {
+    "future": (90, 15.8), "value": (85, 18.7), "tvr": (85, 16.9), "memory_goal": (85, 16.1), "full": (95, 11.1)}
+#: Table 2 rows: (label, method, critic variant whose offline Q-loss / F1 the row shows)
+TABLE2_ROWS: tuple[tuple[str, str, str, str], ...] = (
+    ("w/o Future", "uniintervene_no_future", "future", "future"),
+    ("w/o Value", "uniintervene_no_value", "value", "value"),
+    ("w/o TVR", "uniintervene_no_tvr", "tvr", "tvr"),
+    ("w/o Memory Goal", "uniintervene_no_memory_goal", "full", "memory_goal"),
+    ("Full", "uniintervene", "full", "full"),
+)
+#: the Table 2 tasks
+TABLE2_TASKS = ("PickEggplant", "RAMInsertion")
+
+
+def _pct(x, fmt: str = ".0f") -> str:
+    return "--" if x is None else format(100 * x, fmt)
+
+
+def format_agentic_table(runs: Sequence[Mapping], baseline: str = "hil_serl") -> str:
+    """Markdown table of the agentic runs per task beside the baseline: SR alone / with the module, IR, its ratio.
+
+    Columns: seeds, SR of the policy alone, SR with the agentic module on (deployment), IR
+    (pooled over seeds), IR / IR(baseline) of the same task, share of steps the recovery ran,
+    triggers (chunks) per training episode, and the online recovery rate (chunks after which
+    no human took over within 20 steps).
+
+    Examples:
+        >>> runs = [{"method": "hil_serl", "task": "PickEggplant", "seed": 0, "sr": 1.0, "ir": 0.4, "steps": 100},
+        ...         {"method": "uniintervene", "task": "PickEggplant", "seed": 0, "sr": 1.0, "ir": 0.2, "steps": 100,
+        ...          "sr_agentic": 0.9, "agentic_steps": 10, "agentic_chunks": 2, "recovery_rate": 0.5,
+        ...          "triggers_per_episode": 1.0}]
+        >>> format_agentic_table(runs).splitlines()[3]
+        '| PickEggplant | HIL-SERL + UniIntervene | 1* | 100 | 90 | 20.0 | 0.50 | 10.0 | 1.00 | 0.50 |'
+    """
+    grouped = _group(runs)
+    methods = [m for m in _ordered(grouped, METHOD_ORDER) if m != "bc"]
+    head = ("| Task | method | seeds | SR (%) | SR with module (%) | IR (%) | IR / IR(HIL-SERL) | agentic steps (%) "
+            "| triggers / episode | online recovery rate |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for task in _ordered({t for m in grouped.values() for t in m}, TASK_ORDER):
+        base = aggregate_records(grouped.get(baseline, {}).get(task, []))
+        for m in methods:
+            rs = grouped.get(m, {}).get(task, [])
+            if not rs:
+                continue
+            agg = aggregate_records(rs)
+            ratio = agg["ir"] / base["ir"] if base.get("ir") and agg.get("ir") is not None else None
+            steps = float(np.sum([r["steps"] for r in rs]))
+            agentic = [r for r in rs if r.get("agentic_steps") is not None]
+            chunks = sum(r.get("agentic_chunks") or 0 for r in agentic)
+            recovered = sum((r.get("recovery_rate") or 0) * (r.get("agentic_chunks") or 0) for r in agentic)
+            srs_on = [r["sr_agentic"] for r in rs if r.get("sr_agentic") is not None]
+            lines.append("| " + " | ".join([
+                task, METHOD_NAMES.get(m, m), f"{agg['seeds']}{'' if agg['seeds'] >= 3 else '*'}", _pct(agg["sr"]),
+                _pct(float(np.mean(srs_on))) if srs_on else "--", _pct(agg.get("ir"), ".1f"),
+                "--" if ratio is None else f"{ratio:.2f}",
+                _pct(sum(r["agentic_steps"] for r in agentic) / steps, ".1f") if agentic else "--",
+                f"{np.mean([r.get('triggers_per_episode') or 0 for r in agentic]):.2f}" if agentic else "--",
+                f"{recovered / chunks:.2f}" if chunks else "--",
+            ]) + " |")
+    lines += ["", "SR: 20 held-out episodes after training, the policy alone / with the agentic module on "
+                  "(\"at deployment\"); IR: human steps / all steps over the training runs (agentic steps count "
+                  "only in the denominator); * fewer than the protocol's 3 seeds."]
+    return "\n".join(lines)
+
+
+def critic_variant_metrics(intervention_root: str, tasks: Sequence[str] = TABLE2_TASKS) -> dict:
+    """Validation Q-loss and Int. F1 (chosen score, tau 0.5) of each critic variant, per task.
+
+    Reads ``<intervention_root>/<task>/metrics.json`` (``recipes/train_intervention.py
+    --ablation all``); ``recipes/make_table.py --export-critic`` writes the result to
+    ``docs/results/critic_variants.json`` so Table 2 is generated from ``docs/results/``.
+    """
+    import json
+    import os
+
+    out: dict = {}
+    for task in tasks:
+        path = os.path.join(intervention_root, task, "metrics.json")
+        if not os.path.isfile(path):
+            continue
+        with open(path) as f:
+            variants = json.load(f).get("variants", {})
+        out[task] = {name: {"q_loss": v["val"].get("q_loss"), "f1": v["val"]["scores"][v["chosen_score"]]["f1"],
+                            "score": v["chosen_score"]}
+                     for name, v in variants.items() if v.get("val")}
+    return out
+
+
+def format_table2(runs: Sequence[Mapping], critic: Mapping, tasks: Sequence[str] = TABLE2_TASKS) -> str:
+    """Markdown Table 2 (ablations): Q-loss, Int. F1, SR, IR as two-task means, ours / paper.
+
+    Q-loss and Int. F1 are the critic variant's offline validation numbers (``critic``, from
+    :func:`critic_variant_metrics`; "w/o Memory Goal" shares the full critic); SR and IR
+    come from the online runs of the row's method (SR: mean over tasks of the seed mean; IR:
+    mean over tasks of the pooled IR). A cell averages only the tasks that have it; the
+    count of tasks and runs behind each row is its last column.
+
+    Examples:
+        >>> critic = {"PickEggplant": {"full": {"q_loss": 0.004, "f1": 0.9}}}
+        >>> runs = [{"method": "uniintervene", "task": "PickEggplant", "seed": 0, "sr": 1.0, "ir": 0.1, "steps": 10}]
+        >>> format_table2(runs, critic).splitlines()[-3]
+        '| Full | 0.0040 / 0.004 | 0.900 / 0.882 | 100 / 95 | 10.0 / 11.1 | 1 task(s), 1 run(s) |'
+    """
+    from .metrics.critic_table import PAPER_TABLE2
+
+    grouped = _group(runs)
+    head = "| Variant | Q-loss (ours / paper) | Int. F1 (ours / paper) | SR (%) | IR (%) | behind the online cells |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for label, method, variant, paper_key in TABLE2_ROWS:
+        q = [critic[t][variant]["q_loss"] for t in tasks if variant in critic.get(t, {})
+             and critic[t][variant].get("q_loss") is not None]
+        f1 = [critic[t][variant]["f1"] for t in tasks if variant in critic.get(t, {})]
+        aggs = [aggregate_records(grouped.get(method, {}).get(t, [])) for t in tasks]
+        aggs = [a for a in aggs if a]
+        p_q, p_f1 = PAPER_TABLE2.get(variant, (None, None))
+        p_sr, p_ir = PAPER_TABLE2_ONLINE[paper_key]
+        sr = _pct(float(np.mean([a["sr"] for a in aggs]))) if aggs else "--"
+        irs = [a["ir"] for a in aggs if a.get("ir") is not None]
+        ir = _pct(float(np.mean(irs)), ".1f") if irs else "--"
+        lines.append("| " + " | ".join([
+            label,
+            f"{_f(float(np.mean(q)) if q else None, '.4f')} / {_f(p_q)}",
+            f"{_f(float(np.mean(f1)) if f1 else None)} / {_f(p_f1)}",
+            f"{sr} / {p_sr:.0f}", f"{ir} / {p_ir:.1f}",
+            f"{len(aggs)} task(s), {sum(a['seeds'] for a in aggs)} run(s)",
+        ]) + " |")
+    lines += ["", f"Tasks: {' + '.join(tasks)} (the paper's Table 2 pair); Q-loss and Int. F1: the critic variant's "
+                  "validation Eq. 4 loss and trigger F1 at tau 0.5 (offline, the same for w/o Memory Goal and Full); "
+                  "SR / IR: the online runs."]
+    return "\n".join(lines)

@@ -31,7 +31,10 @@ PAPER_TABLE1: dict[str, dict[str, tuple[float, float | None]]] = {
 }
 #: display name of each method in the tables
 METHOD_NAMES = {"bc": "BC (pi0.5-SFT row)", "hil_serl": "HIL-SERL", "fa_rl": "HIL-SERL + FA-RL",
-                "uniintervene": "HIL-SERL + UniIntervene"}
+                "uniintervene": "HIL-SERL + UniIntervene",
+                "uniintervene_no_future": "UniIntervene w/o Future", "uniintervene_no_value": "UniIntervene w/o Value",
+                "uniintervene_no_tvr": "UniIntervene w/o TVR",
+                "uniintervene_no_memory_goal": "UniIntervene w/o Memory Goal"}
 #: the paper's task order (table columns)
 TASK_ORDER = ("PickEggplant", "TubeInsertion", "RAMInsertion", "WipeWhiteboard", "FoldTowel")
 
@@ -72,7 +75,7 @@ def aggregate_runs(results: list[dict]) -> dict:
 
 def _table1(aggs: dict[str, dict[str, dict]], methods: Sequence[str]) -> str:
     """Markdown Table 1 from ``aggs[method][task]`` (:func:`aggregate_runs` / :func:`aggregate_records`)."""
-    head = "| Method | " + " | ".join(f"{t} SR (ours / paper) | {t} IR" for t in TASK_ORDER) + " | Avg SR | Avg IR |"
+    head = "| Method | " + " | ".join(f"{t} SR (ours / paper) | {t} IR" for t in TASK_ORDER) + " | Avg SR (ours / paper) | Avg IR |"
     lines = [head, "|" + "---|" * (2 * len(TASK_ORDER) + 3)]
     for m in methods:
         cells, srs, irs = [], [], []
@@ -87,8 +90,11 @@ def _table1(aggs: dict[str, dict[str, dict]], methods: Sequence[str]) -> str:
                 srs.append(agg["sr"])
                 if agg.get("ir") is not None:
                     irs.append(agg["ir"])
-        avg_sr = f"{100 * np.mean(srs):.0f}" if srs else "--"
-        avg_ir = f"{100 * np.mean(irs):.1f}" if irs else "--"
+        paper = [v for v in PAPER_TABLE1.get(m, {}).values()]
+        p_sr = f"{np.mean([v[0] for v in paper]):.0f}" if paper else "--"
+        p_ir = f"{np.mean([v[1] for v in paper]):.1f}" if paper and all(v[1] is not None for v in paper) else "--"
+        avg_sr = (f"{100 * np.mean(srs):.0f}" if srs else "--") + f" / {p_sr}"
+        avg_ir = (f"{100 * np.mean(irs):.1f}" if irs else "--") + f" / {p_ir}"
         lines.append(f"| {METHOD_NAMES.get(m, m)} | " + " | ".join(cells) + f" | {avg_sr} | {avg_ir} |")
     lines.append("")
     lines.append("SR: % of 20 held-out evaluation episodes (deterministic policy, no takeovers), mean over seeds; "
