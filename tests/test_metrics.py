@@ -138,3 +138,21 @@ def test_seed_table_from_run_records():
     assert len(lines) == 5 and "eval_every=10000" in lines[4] and "differing between runs: demo_path" in lines[4]
     bc = format_seed_table(runs, "bc").splitlines()
     assert bc[2] == "| PickEggplant | 0 | 1000 | 30 | -- | -- | -- | 1 |"
+
+
+def test_chunk_outcomes_and_takeover_sources():
+    from uniintervene_trl.metrics import chunk_outcomes, takeover_sources
+
+    who = [0, 1, 1, 1, 0, 0, 2, 2, 0, 1, 1, 0, 0, 0, 0]
+    fired = [0, 1, 0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0]
+    c = chunk_outcomes(who, fired, horizon=3)
+    assert c == {"chunks": 2, "recovered": 1, "aborted": 0, "agent_steps": 5}  # the first is followed by a takeover
+    assert chunk_outcomes([0, 0], [0, 0]) == {"chunks": 0, "recovered": 0, "aborted": 0, "agent_steps": 0}
+    with pytest.raises(ValueError, match="differ in length"):
+        chunk_outcomes([0, 1], [0])
+    progress = [0.0, 0.1, 0.2, 0.3, 0.3, 0.3, 0.3, 0.5, 0.6, 0.6, 0.6, 0.6, 0.6, 0.6, 0.6]
+    s = takeover_sources(who, progress, horizon=3)
+    assert s["takeovers"] == 1 and s["after_recovery"] == 1 and s["without_recovery"] == 0
+    assert (s["agentic_runs"], s["followed"], s["held"], s["aborted"]) == (2, 1, 1, 0)
+    assert s["unneeded"] == 1  # the second run began after progress rose 0.5 -> 0.6... over 8 steps
+    assert takeover_sources([2, 2, 0], [0, 0, 0])["without_recovery"] == 1

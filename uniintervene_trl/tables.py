@@ -23,7 +23,7 @@ from .metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
 
 __all__ = ["METHOD_ORDER", "PAPER_RETRIEVAL", "aggregate_records", "format_table1_runs", "format_seed_table",
            "settings_note", "format_recovery_tables", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
-           "critic_variant_metrics", "format_agentic_table", "format_table2"]
+           "critic_variant_metrics", "format_agentic_diagnosis", "format_agentic_table", "format_table2"]
 
 #: the row order of Table 1 (other methods follow in name order)
 METHOD_ORDER = tuple(PAPER_TABLE1)
@@ -368,4 +368,37 @@ def format_table2(runs: Sequence[Mapping], critic: Mapping, tasks: Sequence[str]
     lines += ["", f"Tasks: {' + '.join(tasks)} (the paper's Table 2 pair); Q-loss and Int. F1: the critic variant's "
                   "validation Eq. 4 loss and trigger F1 at tau 0.5 (offline, the same for w/o Memory Goal and Full); "
                   "SR / IR: the online runs."]
+    return "\n".join(lines)
+
+
+def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
+    """Markdown table of ``recipes/diagnose_agentic.py``: where the human steps come from, per method and task.
+
+    Examples:
+        >>> row = {"method": "uniintervene", "task": "PickEggplant", "seeds": 1, "steps": 100, "human_steps": 40,
+        ...        "takeovers": 4, "after_recovery": 3, "without_recovery": 1, "human_after_recovery": 30,
+        ...        "agentic_runs": 5, "aborted": 2, "followed": 1, "held": 2, "unneeded": 1}
+        >>> format_agentic_diagnosis([row]).splitlines()[2]
+        '| PickEggplant | HIL-SERL + UniIntervene | 1 | 40.0 | 4 | 3 (75%) | 1 | 5 | 2 | 1 | 2 | 1 | -- |'
+    """
+    head = ("| Task | method | seeds | IR (%) | takeovers | after an agentic run | with none before | agentic runs "
+            "| aborted by the human | takeover within 20 steps | held | began while progress rose "
+            "| memory top-1 held / followed |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    order = {m: i for i, m in enumerate(METHOD_ORDER)}
+    for r in sorted(rows, key=lambda r: (TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99,
+                                         order.get(r["method"], 99), r["method"])):
+        t = max(r["takeovers"], 1)
+        sim = (f"{_f(r.get('similarity_held'))} / {_f(r.get('similarity_followed'))}"
+               if r.get("similarity_runs") else "--")
+        lines.append("| " + " | ".join([
+            r["task"], METHOD_NAMES.get(r["method"], r["method"]), str(r["seeds"]),
+            f"{100 * r['human_steps'] / max(r['steps'], 1):.1f}", str(r["takeovers"]),
+            f"{r['after_recovery']} ({100 * r['after_recovery'] / t:.0f}%)", str(r["without_recovery"]),
+            str(r["agentic_runs"]), str(r["aborted"]), str(r["followed"]), str(r["held"]), str(r["unneeded"]), sim,
+        ]) + " |")
+    lines += ["", "Counts over the training episodes of every seed. A takeover is a run of human steps; \"after an "
+                  "agentic run\": one ended within 20 steps before it. An agentic run is a stretch of consecutive "
+                  "recovery steps (back-to-back chunks form one); \"began while progress rose\": the privileged "
+                  "progress rose >= 0.04 over the 8 steps before it."]
     return "\n".join(lines)

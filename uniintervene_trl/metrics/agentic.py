@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["chunk_outcomes"]
+__all__ = ["chunk_outcomes", "takeover_sources"]
 
 _AGENT, _HUMAN = 1, 2
 
@@ -51,3 +51,61 @@ def chunk_outcomes(intervener: Sequence[int], fired: Sequence[bool], horizon: in
             recovered += 1
     return {"chunks": int(len(starts)), "recovered": int(recovered), "aborted": int(aborted),
             "agent_steps": int((who == _AGENT).sum())}
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``[(start, end)]`` (end exclusive) of the runs of true values."""
+    out, start = [], None
+    for i, m in enumerate(mask):
+        if m and start is None:
+            start = i
+        elif not m and start is not None:
+            out.append((start, i))
+            start = None
+    if start is not None:
+        out.append((start, len(mask)))
+    return out
+
+
+def takeover_sources(intervener: Sequence[int], progress: Sequence[float], horizon: int = 20,
+                     rising: float = 0.04) -> dict[str, int]:
+    """Where the human steps of one episode come from, and what the agentic runs did.
+
+    Takeovers (runs of human steps) are split by what preceded them within ``horizon``
+    steps: ``after_recovery`` (an agentic run ended there: the recovery did not hold, or
+    the human aborted it) or ``without_recovery`` (the trigger did not fire in time).
+    Agentic runs (consecutive agentic steps; back-to-back chunks form one run) are
+    ``aborted`` (a human step ends them), ``followed`` (a takeover starts within
+    ``horizon`` steps after them), or ``held`` (neither); ``unneeded`` counts runs that began
+    while the privileged progress was rising (>= ``rising`` over the 8 steps before): the
+    trigger fired on a productive policy.
+
+    Args:
+        intervener: per step 0 / 1 / 2.
+        progress: per step, the privileged task progress after the step.
+        horizon: the look-back / look-ahead in steps.
+        rising: the progress rise of a productive stretch.
+
+    Examples:
+        >>> takeover_sources([0, 1, 1, 2, 2, 0, 0, 0, 2], [0, .1, .1, .1, .3, .3, .3, .3, .3], horizon=2)
+        {'takeovers': 2, 'human_steps': 3, 'after_recovery': 1, 'without_recovery': 1, 'human_after_recovery': 2, 'agentic_runs': 1, 'aborted': 1, 'followed': 0, 'held': 0, 'unneeded': 0}
+    """
+    who = np.asarray(intervener, dtype=np.int64).reshape(-1)
+    prog = np.asarray(progress, dtype=np.float64).reshape(-1)
+    human_runs, agent_runs = _runs(who == _HUMAN), _runs(who == _AGENT)
+    ends = np.array([e for _, e in agent_runs], dtype=np.int64)
+    after = [(s, e) for s, e in human_runs if ends.size and ((ends <= s) & (ends >= s - horizon)).any()]
+    out = {"takeovers": len(human_runs), "human_steps": int((who == _HUMAN).sum()), "after_recovery": len(after),
+           "without_recovery": len(human_runs) - len(after), "human_after_recovery": int(sum(e - s for s, e in after)),
+           "agentic_runs": len(agent_runs), "aborted": 0, "followed": 0, "held": 0, "unneeded": 0}
+    for s, e in agent_runs:
+        if e < len(who) and who[e] == _HUMAN:
+            out["aborted"] += 1
+        elif (who[e:e + horizon] == _HUMAN).any():
+            out["followed"] += 1
+        else:
+            out["held"] += 1
+        before = prog[max(s - 8, 0):s]
+        if before.size >= 2 and before[-1] - before[0] >= rising:
+            out["unneeded"] += 1
+    return out
