@@ -21,9 +21,9 @@ Stages, in order (each one a subprocess call of its recipe with ``sys.executable
    ``{root}/memory/{task}``;
 8. ``recovery``: ``train_recovery.py --goal-source retrieved`` (FAST + pi_rec) ->
    ``{root}/recovery_retrieved/{task}``;
-9. ``fa_rl``: ``train_fa_rl.py`` -> ``{root}/fa_rl/{task}`` (optional: only with ``fa_rl`` in
-   ``--methods`` and when the recipe exists; it gets the flags among ``--task --rollouts --value
-   --out --epochs --seed --threads`` that its ``--help`` lists);
+9. ``fa_rl``: ``train_fa_rl.py`` on the generated rollouts plus the HIL-SERL logs ->
+   ``{root}/fa_rl/{task}`` (optional: only with ``fa_rl`` in ``--methods`` and when the recipe
+   exists; it gets those of its flags that its ``--help`` lists);
 10. ``online``: ``train_hil.py --method <m>`` for every agentic method of ``--methods``
     (``uniintervene``, ``fa_rl`` when ``{root}/fa_rl/{task}`` exists) with ``--agentic
     '{"root": root}'`` (the layout of ``AgenticConfig``) -> ``{root}/<m>/{task}/seed_<s>``;
@@ -40,7 +40,7 @@ see README), ``paper`` (the settings of the artifacts in ``runs/``) and ``tiny``
 of the plumbing only). Run records go to ``--results`` (default ``{root}/runs.json``), the
 recovery records to ``{root}/recovery*.json``, never to ``docs/results`` unless asked. At the
 end the SR / IR table of the methods run is printed (from the runs' ``results.json``); the
-stage wall-clocks go to ``{root}/pipeline_times.json``.
+stage wall-clocks and CPU times (of the recipe processes) go to ``{root}/pipeline_times.json``.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ SCALES: dict[str, dict[str, list[str]]] = {
         "memory": ["--threads", "1"],
         "recovery": ["--epochs", "1", "--lr", "1e-3", "--max-len", "48", "--vocab-size", "64", "--states", "2",
                      "--chunks", "1", "--threads", "1"],
-        "fa_rl": ["--epochs", "1", "--threads", "1"],
+        "fa_rl": ["--predictor-steps", "20", "--recovery-steps", "20", "--max-episodes", "8", "--threads", "1"],
         "online": ["--steps", "150", "--eval-every", "0", "--eval-episodes", "1", "--checkpoint-every", "100"],
     },
     "small": {
@@ -86,7 +86,7 @@ SCALES: dict[str, dict[str, list[str]]] = {
         "memory": ["--threads", "1"],
         "recovery": ["--epochs", "3", "--lr", "1e-3", "--max-len", "48", "--vocab-size", "256", "--states", "20",
                      "--threads", "1"],
-        "fa_rl": ["--epochs", "5", "--threads", "1"],
+        "fa_rl": ["--predictor-steps", "500", "--recovery-steps", "500", "--threads", "1"],
         "online": ["--steps", "3000", "--eval-every", "0", "--eval-episodes", "10", "--checkpoint-every", "1000"],
     },
     "paper": {  # the settings of the artifacts in runs/ (their config.json / metrics.json / report.json)
@@ -103,6 +103,14 @@ SCALES: dict[str, dict[str, list[str]]] = {
         "online": ["--steps", "30000"],
     },
 }
+
+
+def _children_cpu() -> float:
+    """User + system CPU seconds of the finished child processes so far."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def recipe(name: str) -> str:
@@ -125,10 +133,10 @@ class Pipeline:
     # -- helpers ---------------------------------------------------------------------------
     def run(self, stage: str, label: str, cmd: list[str]) -> None:
         print(f"run  {label}: {' '.join(cmd[1:])}", flush=True)
-        start = time.perf_counter()
+        start, cpu0 = time.perf_counter(), _children_cpu()
         proc = subprocess.run([sys.executable, *cmd], stdout=None if self.args.verbose else subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True)
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, _children_cpu() - cpu0
         if proc.returncode != 0:
             if proc.stdout:
                 print(proc.stdout[-6000:])
@@ -137,8 +145,8 @@ class Pipeline:
             tail = [ln for ln in proc.stdout.splitlines() if ln.strip() and "\r" not in ln and "it/s" not in ln]
             for ln in tail[-3:]:
                 print(f"     | {ln[:160]}")
-        print(f"done {label} ({wall:.1f} s)", flush=True)
-        self.times.append({"stage": stage, "label": label, "seconds": round(wall, 2)})
+        print(f"done {label} ({wall:.1f} s, {cpu:.1f} CPU s)", flush=True)
+        self.times.append({"stage": stage, "label": label, "seconds": round(wall, 2), "cpu_seconds": round(cpu, 2)})
         self.ran.append(label)
 
     def needed(self, stage: str, label: str, artifact: str, folder: str | None = None) -> bool:
@@ -217,35 +225,39 @@ class Pipeline:
                 "--goal-source", "retrieved", "--results", os.path.join(r, "recovery_retrieved.json"),
                 *s["recovery"]])
         if "fa_rl" in methods:
-            self.fa_rl(task, rollouts, hil_logs, value_dir)
+            self.fa_rl(task, rollouts, value_dir)
         for method in methods:
             if method == "hil_serl":
                 continue
-            if method == "fa_rl" and not os.path.exists(os.path.join(r, "fa_rl", task)):
+            if method == "fa_rl" and not os.path.exists(os.path.join(r, "fa_rl", task, "metrics.json")):
                 print(f"skip online[fa_rl/{task}]: no FA-RL artifact at {os.path.join(r, 'fa_rl', task)}")
                 continue
             for seed in seeds:
                 self.hil_run("online", method, task, seed, s["online"])
 
-    def fa_rl(self, task: str, rollouts: str, hil_logs: list[str], value_dir: str) -> None:
+    def fa_rl(self, task: str, rollouts: str, value_dir: str) -> None:
         script = recipe("train_fa_rl.py")
         if not os.path.exists(script):
             print(f"skip fa_rl[{task}]: {script} does not exist (yet)")
             return
         out = os.path.join(self.root, "fa_rl", task)
         label = f"fa_rl[{task}]"
-        if not self.needed("fa_rl", label, out, out):
+        if not self.needed("fa_rl", label, os.path.join(out, "metrics.json"), out):
             return
         helptext = subprocess.run([sys.executable, script, "--help"], capture_output=True, text=True).stdout
-        wanted = {"--task": [task], "--rollouts": [rollouts, *hil_logs], "--value": [os.path.join(value_dir, "value")],
-                  "--out": [out]}
-        extra, it = {}, iter(self.scale["fa_rl"])
+        hil_glob = os.path.join(self.root, "hil_serl", task, "seed_*")
+        args = {"--task": [task], "--rollouts": [rollouts], "--hil-logs": [hil_glob],
+                "--value": [os.path.join(value_dir, "value")], "--out": [out],
+                "--results": [os.path.join(self.root, "fa_rl.json")]}
+        it = iter(self.scale["fa_rl"])
         for flag in it:
-            extra[flag] = [next(it)]
+            args[flag] = [next(it)]
         cmd = [script]
-        for flag, values in {**wanted, **extra}.items():
-            if flag in helptext:
+        for flag, values in args.items():
+            if f"{flag} " in helptext or f"{flag}\n" in helptext:  # only the flags this checkout's recipe has
                 cmd += [flag, *values]
+            else:
+                print(f"     ({os.path.basename(script)} has no {flag}; left out)")
         self.run("fa_rl", label, cmd)
 
     def table(self) -> None:
@@ -270,11 +282,14 @@ class Pipeline:
         if self.times:
             os.makedirs(self.root, exist_ok=True)
             with open(os.path.join(self.root, "pipeline_times.json"), "w") as f:
-                json.dump({"scale": self.args.scale, "total_s": round(total, 1), "stages": self.times}, f, indent=1)
-        print(f"\nstage wall-clock ({self.args.scale}):")
+                json.dump({"scale": self.args.scale, "total_s": round(total, 1),
+                           "total_cpu_s": round(sum(t["cpu_seconds"] for t in self.times), 1), "stages": self.times},
+                          f, indent=1)
+        print(f"\nstage wall-clock / CPU time ({self.args.scale}):")
         for t in self.times:
-            print(f"  {t['label']:<44}{t['seconds']:>8.1f} s")
-        print(f"  {'total':<44}{total:>8.1f} s\n")
+            print(f"  {t['label']:<44}{t['seconds']:>8.1f} s{t['cpu_seconds']:>8.1f} CPU s")
+        cpu = sum(t["cpu_seconds"] for t in self.times)
+        print(f"  {'total':<44}{total:>8.1f} s{cpu:>8.1f} CPU s\n")
         print(format_sr_ir(self.root, self.args.task, self.args.seeds, ["bc", *self.args.methods]))
 
 
