@@ -1,6 +1,6 @@
 """Demo: the whole UniIntervene pipeline at small scale on PickEggplant, with a recording of it at work.
 
-    python recipes/demo.py                       # what `make demo` runs (about 15 min on one CPU core)
+    python recipes/demo.py                       # what `make demo` runs (~6 CPU minutes)
     python recipes/demo.py --experts --seeds 3   # the scripted experts of every task instead
 
 Runs ``recipes/run_pipeline.py --scale small --seeds 0 --methods hil_serl uniintervene`` into

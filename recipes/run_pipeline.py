@@ -35,8 +35,8 @@ its artifact (an interrupted stage) is removed and redone, except HIL runs with 
 checkpoint, which continue with ``train_hil.py --resume``. So re-running the same command
 resumes an interrupted pipeline.
 
-Scales: ``small`` (the demo: finishes on one CPU core in about 15 minutes for one task and seed,
-see README), ``paper`` (the settings of the artifacts in ``runs/``) and ``tiny`` (a smoke test
+Scales: ``small`` (the demo: one task and seed took 5.7 CPU minutes of recipe processes, 19
+min wall-clock on a 2-core machine shared with two training runs; 3k-step online runs), ``paper`` (the settings of the artifacts in ``runs/``) and ``tiny`` (a smoke test
 of the plumbing only). Run records go to ``--results`` (default ``{root}/runs.json``), the
 recovery records to ``{root}/recovery*.json``, never to ``docs/results`` unless asked. At the
 end the SR / IR table of the methods run is printed (from the runs' ``results.json``); the
