@@ -1,8 +1,17 @@
 """Evaluate a trained run's actor: SR over N held-out episodes, deterministic, no takeovers.
 
     python recipes/evaluate.py runs/hil_serl/PickEggplant/seed_0 --episodes 20
+    python recipes/evaluate.py runs/hil_serl/PickEggplant/seed_0 --agentic uniintervene \\
+        --agentic-config '{"score": "risk"}' --thresholds 0.5 0.7 0.9
 
-Read-only: the run folder is not modified.
+With ``--agentic METHOD`` the actor runs "at deployment" with that method's agentic
+intervention (``uniintervene_trl.trainers.methods``; its frozen artifacts, ``--agentic-config``
+overrides), once per ``--thresholds`` value, and each result adds the chunks per episode and
+the share of steps the recovery ran: e.g. the online score ``trigger`` vs the paper's
+``sigmoid(R_hat)`` (``{"score": "risk"}``), or how often the trigger should fire. Any run's
+actor can be evaluated with any agentic method (e.g. a HIL-SERL policy with UniIntervene).
+
+Read-only: the run folder is not modified. One JSON line per evaluation.
 """
 
 from __future__ import annotations
@@ -14,20 +23,43 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from uniintervene_trl.trainers import CheckpointError, evaluate_policy, load_actor  # noqa: E402
+from uniintervene_trl.trainers.methods import (  # noqa: E402
+    AGENTIC_METHODS,
+    agentic_config_for,
+    build_agentic_intervention,
+)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_dir")
     p.add_argument("--episodes", type=int, default=20)
+    p.add_argument("--agentic", default=None, choices=sorted(AGENTIC_METHODS),
+                   help="evaluate with this method's agentic intervention on")
+    p.add_argument("--agentic-config", default="{}", help="AgenticConfig overrides as JSON")
+    p.add_argument("--thresholds", type=float, nargs="+", default=None, help="tau_int values (with --agentic)")
     args = p.parse_args()
     try:
         actor, cfg = load_actor(args.run_dir)
     except CheckpointError as e:
         raise SystemExit(str(e)) from None
-    res = evaluate_policy(actor, cfg.task, cfg.obs_mode, args.episodes, image_size=cfg.image_size,
-                          env_kwargs=cfg.env_kwargs)
-    print(json.dumps(res))
+    if args.agentic is None:
+        res = evaluate_policy(actor, cfg.task, cfg.obs_mode, args.episodes, image_size=cfg.image_size,
+                              env_kwargs=cfg.env_kwargs)
+        print(json.dumps(res))
+        return
+    try:
+        overrides = json.loads(args.agentic_config)
+        base = agentic_config_for(args.agentic, overrides)
+    except (json.JSONDecodeError, ValueError) as e:
+        p.error(f"--agentic-config: {e}")
+    for tau in args.thresholds or [base.threshold]:
+        agentic = agentic_config_for(args.agentic, {**overrides, "threshold": tau})
+        transform = build_agentic_intervention(cfg.task, agentic, cfg.obs_mode)
+        res = evaluate_policy(actor, cfg.task, cfg.obs_mode, args.episodes, image_size=cfg.image_size,
+                              env_kwargs=cfg.env_kwargs, transforms=[transform])
+        print(json.dumps({"run": args.run_dir, "agentic": args.agentic, "threshold": tau, "score": agentic.score,
+                          **res}))
 
 
 if __name__ == "__main__":

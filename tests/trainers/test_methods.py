@@ -140,3 +140,27 @@ def test_uniintervene_run_records_agentic_numbers(artifacts, tmp_path):
     assert record["config"]["agentic.threshold"] == 0.0  # flattened non-default settings
     with open(os.path.join(tmp_path, "run", "config.json")) as f:
         assert json.load(f)["agentic"]["root"] == artifacts  # resumable: the overrides are in the run config
+
+
+def test_evaluate_recipe_runs_a_policy_with_an_agentic_method(artifacts, tmp_path):
+    import subprocess
+    import sys
+
+    from uniintervene_trl.objectives.sac import SACConfig
+
+    cfg = HILConfig(task=TASK, method="hil_serl", total_steps=20, training_starts=10, checkpoint_every=0,
+                    progress_bar=False, hidden=(16, 16), sac=SACConfig(batch_size=8, compile=False), eval_episodes=1,
+                    env_kwargs={"max_episode_steps": 20})
+    HILTrainer(cfg, str(tmp_path / "run")).train()
+    root = os.path.join(os.path.dirname(__file__), "..", "..")
+    out = subprocess.run([sys.executable, os.path.join(root, "recipes", "evaluate.py"), str(tmp_path / "run"),
+                          "--episodes", "1", "--agentic", "uniintervene", "--thresholds", "0.0", "2.0",
+                          "--agentic-config", json.dumps({"root": artifacts})],
+                         capture_output=True, text=True, check=True, timeout=300)
+    lines = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
+    assert [r["threshold"] for r in lines] == [0.0, 2.0]
+    assert lines[0]["agentic_steps"] == 1.0 and lines[1]["agentic_steps"] == 0.0  # always / never fires
+    bad = subprocess.run([sys.executable, os.path.join(root, "recipes", "evaluate.py"), str(tmp_path / "run"),
+                          "--agentic", "uniintervene", "--agentic-config", '{"treshold": 1}'],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "unknown AgenticConfig field" in bad.stderr
