@@ -116,7 +116,7 @@ def test_chunk_mask_drops_padded_steps():
     mask = torch.zeros(2, 8, dtype=torch.bool)
     mask[:, :4] = True
     out = ChunkRegressionLoss(r)(TensorDict({"observation": obs, "recovery_chunk": target, "chunk_mask": mask}, [2]))
-    assert float(out["loss_chunk"]) < 1e-6 and float(out["rmse"]) < 1e-3
+    assert float(out["loss_chunk"].detach()) < 1e-6 and float(out["rmse"]) < 1e-3
 
 
 if __name__ == "__main__":
