@@ -356,7 +356,8 @@ class UR7eTaskEnv(SnapshotMixin, gym.Env, abc.ABC):
         self._replay_valid = False  # the derived data are those of mj_forward at this state
         self._status = self._evaluate()
         self._last_obs = self._observation()
-        return self._last_obs, self._info()
+        # a copy: callers (TorchRL's GymWrapper) convert the returned dict's arrays in place
+        return self._last_obs_copy(), self._info()
 
     def _physics(self) -> bool:
         """Run one control period; returns True if the simulation became unstable."""
@@ -400,7 +401,7 @@ class UR7eTaskEnv(SnapshotMixin, gym.Env, abc.ABC):
             return self._last_obs_copy(), 0.0, False, True, self._info(sim_error=True)
         self._last_obs = obs
         success = bool(self._status.success)
-        return obs, float(success), success, False, self._info()
+        return self._last_obs_copy(), float(success), success, False, self._info()
 
     def last_observation(self) -> dict[str, np.ndarray]:
         """A copy of the current observation (after ``reset``, ``step`` or :meth:`set_state`).

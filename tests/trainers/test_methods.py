@@ -164,3 +164,23 @@ def test_evaluate_recipe_runs_a_policy_with_an_agentic_method(artifacts, tmp_pat
                           "--agentic", "uniintervene", "--agentic-config", '{"treshold": 1}'],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "unknown AgenticConfig field" in bad.stderr
+
+
+def test_expert_recovery_diagnostic_replays_the_expert_open_loop(artifacts):
+    """The privileged ExpertChunk: the sim is rewound after the look-ahead, the chunk solves Reach."""
+    from uniintervene_trl.envs import gym_env_of
+
+    cfg = agentic_config_for("uniintervene_expert_recovery", {"root": artifacts, "threshold": 0.0})
+    transform = build_agentic_intervention(TASK, cfg)
+    env = make_env(TASK, transforms=[transform])
+    td = env.rollout(200, break_when_any_done=True)
+    assert bool(td["next", "success"].any()) and bool((td["next", "intervener"] == AGENT).all())
+    expert = make_env(TASK)
+    base = gym_env_of(expert).unwrapped
+    expert.set_seed(0)
+    env.set_seed(0)
+    first = env.reset()
+    start = expert.reset()
+    assert torch.equal(first["observation"], start["observation"])
+    step = env.rand_step(first)  # the chunk's first action is the expert's, and the sim was rewound
+    assert torch.allclose(step["action"], torch.as_tensor(base.expert_action(), dtype=torch.float32), atol=1e-6)

@@ -12,6 +12,10 @@ of overrides of that config, not a copy of the code (paper Sec. 4, Table 2):
 ``uniintervene_no_memory_goal`` the full critic, ``pi_rec`` trained without a goal ("w/o Memory Goal")
 ``fa_rl``                      FA-RL: a failure predictor over ``[o_{t-1}, o_t]`` + the value
                                window, a chunk regressor (Appendix, Baseline Implementation Details)
+``uniintervene_expert_recovery`` a privileged diagnostic, not a method: UniIntervene's trigger,
+                               the scripted expert's next ``H`` actions as the chunk
+                               (:class:`ExpertChunk`): what IR the trigger allows when the
+                               recovery works
 =============================  ===========================================================
 
 Nothing updates online (paper, "Component Order"): the proxy value, the intervention module,
@@ -36,11 +40,11 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from .._keys import INSTRUCTION_EMBEDDING_KEY
+from .._keys import INSTRUCTION_EMBEDDING_KEY, RECOVERY_CHUNK_KEY
 from ..data.replay import AGENT, HUMAN
 from .config import MethodSpec, register_method
 
-__all__ = ["AGENTIC_METHODS", "AgenticConfig", "agentic_config_for", "build_agentic_intervention",
+__all__ = ["AGENTIC_METHODS", "AgenticConfig", "ExpertChunk", "agentic_config_for", "build_agentic_intervention",
            "instruction_embedding", "route_to_demo"]
 
 #: the instruction embedding width the recovery recipes use
@@ -71,6 +75,8 @@ class AgenticConfig:
         agent_to_demo: agentic steps also go to the demo buffer.
         kind: ``"uniintervene"`` or ``"fa_rl"`` (which components are loaded).
         fa_rl: the FA-RL artifact folder (``predictor``, ``recovery``; ``recipes/train_fa_rl.py``).
+        recovery_source: ``"policy"`` (the trained recovery policy) or ``"expert"``: the
+            privileged :class:`ExpertChunk` (a diagnostic upper bound; single env only).
 
     Examples:
         >>> cfg = agentic_config_for("uniintervene_no_tvr", {"root": "artifacts"})
@@ -93,12 +99,15 @@ class AgenticConfig:
     agent_to_demo: bool = False
     kind: Literal["uniintervene", "fa_rl"] = "uniintervene"
     fa_rl: str = "{root}/fa_rl/{task}"
+    recovery_source: Literal["policy", "expert"] = "policy"
 
     def __post_init__(self):
         if self.variant not in ("full", "future", "value", "tvr"):
             raise ValueError(f"AgenticConfig.variant must be full / future / value / tvr, got {self.variant!r}")
         if self.score not in ("trigger", "risk"):
             raise ValueError(f"AgenticConfig.score must be 'trigger' or 'risk', got {self.score!r}")
+        if self.recovery_source not in ("policy", "expert"):
+            raise ValueError(f"AgenticConfig.recovery_source must be 'policy' or 'expert', got {self.recovery_source!r}")
         if self.kind not in ("uniintervene", "fa_rl"):
             raise ValueError(f"AgenticConfig.kind must be 'uniintervene' or 'fa_rl', got {self.kind!r}")
 
@@ -115,6 +124,7 @@ AGENTIC_METHODS: dict[str, dict[str, Any]] = {
     "uniintervene_no_tvr": {"variant": "tvr"},
     "uniintervene_no_memory_goal": {"goal": False},
     "fa_rl": {"kind": "fa_rl"},
+    "uniintervene_expert_recovery": {"recovery_source": "expert", "goal": False},
 }
 
 
@@ -159,6 +169,58 @@ class _WithConstants(TensorDictModuleBase):
         out = self.module(work)
         for key in self.out_keys:
             td.set(key, out.get(key))
+        return td
+
+
+class ExpertChunk(TensorDictModuleBase):
+    """Privileged diagnostic recovery: the scripted expert's next ``H`` actions from the current sim state.
+
+    Simulates the task's closed-loop expert (``env.unwrapped.expert_action()``) ``H`` steps
+    ahead on the env the transform is attached to, records its actions and rewinds the sim
+    (``get_state`` / ``set_state``: bit-exact), so executing the chunk open-loop reproduces
+    the expert's trajectory. It reads the privileged sim state: an upper bound of what a
+    recovery policy can do behind the same trigger, not a method. Batch size 1 only.
+
+    Args:
+        horizon: ``H``.
+        action_dim: the action size.
+    """
+
+    def __init__(self, horizon: int = 8, action_dim: int = 7):
+        super().__init__()
+        self.horizon, self.action_dim = int(horizon), int(action_dim)
+        self.in_keys, self.out_keys = [], [RECOVERY_CHUNK_KEY]
+        self.attach(None)
+
+    def attach(self, transform) -> None:
+        """Serve ``transform`` (its parent env is the one simulated); kept unregistered, no module cycle."""
+        self.__dict__["transform"] = transform
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        import numpy as np
+
+        from ..envs import gym_env_of
+
+        if self.transform is None or self.transform.parent is None:
+            raise RuntimeError("ExpertChunk needs the AgenticIntervention it serves, attached to an env")
+        if td.batch_size.numel() != 1:
+            raise ValueError(f"ExpertChunk runs on a single env, got batch {tuple(td.batch_size)}")
+        base = gym_env_of(self.transform.parent).unwrapped
+        state = base.get_state()
+        actions = []
+        try:
+            for _ in range(self.horizon):
+                a = np.asarray(base.expert_action(), dtype=np.float32)
+                actions.append(a)
+                _, _, terminated, truncated, _ = base.step(a)
+                if terminated or truncated:
+                    break
+        finally:
+            base.set_state(state)
+        while len(actions) < self.horizon:
+            actions.append(np.zeros(self.action_dim, dtype=np.float32))
+        chunk = torch.as_tensor(np.stack(actions))
+        td.set(RECOVERY_CHUNK_KEY, chunk.expand(*td.batch_size, *chunk.shape).clone())
         return td
 
 
@@ -207,20 +269,27 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
                                         f"intervention module ({config.variant})", "recipes/train_intervention.py"))
     net.config = dataclasses.replace(net.config, score=config.score)
     intervention = make_intervention_module(net)
-    rec_dir = _require(config.path("recovery", task), "recovery policy", "recipes/train_recovery.py")
-    tokenizer = FASTTokenizer.load(os.path.join(rec_dir, "tokenizer"))
-    policy, _ = load_recovery_policy(os.path.join(rec_dir, "policy_goal" if config.goal else "policy_no_goal"))
-    actor = RecoveryActor(policy.eval(), tokenizer)
-    if policy.config.instruction_dim:
-        actor = _WithConstants(actor, {INSTRUCTION_EMBEDDING_KEY: instruction_embedding(task, policy.config.instruction_dim)})
+    if config.recovery_source == "expert":
+        actor = ExpertChunk(config.chunk_size)
+    else:
+        rec_dir = _require(config.path("recovery", task), "recovery policy", "recipes/train_recovery.py")
+        tokenizer = FASTTokenizer.load(os.path.join(rec_dir, "tokenizer"))
+        policy, _ = load_recovery_policy(os.path.join(rec_dir, "policy_goal" if config.goal else "policy_no_goal"))
+        actor = RecoveryActor(policy.eval(), tokenizer)
+        if policy.config.instruction_dim:
+            actor = _WithConstants(actor, {INSTRUCTION_EMBEDDING_KEY: instruction_embedding(
+                task, policy.config.instruction_dim)})
     memory = None
     if config.goal:
         memory = load_recovery_memory(_require(config.path("memory", task), "recovery memory",
                                                "recipes/build_memory.py"), value.encoder, task=task, obs_mode=obs_mode)
-    return AgenticIntervention(value, intervention, actor, memory, threshold=config.threshold,
-                               chunk_size=config.chunk_size, cooldown=config.cooldown,
-                               suppress_after_human=config.suppress_after_human,
-                               record_keys=("trigger_score", "risk"))
+    transform = AgenticIntervention(value, intervention, actor, memory, threshold=config.threshold,
+                                    chunk_size=config.chunk_size, cooldown=config.cooldown,
+                                    suppress_after_human=config.suppress_after_human,
+                                    record_keys=("trigger_score", "risk"))
+    if isinstance(actor, ExpertChunk):
+        actor.attach(transform)
+    return transform
 
 
 def _agentic_transforms(method: str):
