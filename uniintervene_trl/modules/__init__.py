@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from .encoders import ConvEncoder, FlatEncoder, MLPEncoder, PixelStateEncoder, mlp, random_shift
+from .fa_rl import ChunkRegressor, FailurePredictor, load_fa_rl, make_fa_rl_modules, save_fa_rl
 from .intervention import (
     INTERVENTION_OUT_KEYS,
     InterventionConfig,
@@ -39,6 +40,11 @@ from .value import (
 )
 
 __all__ = [
+    "ChunkRegressor",
+    "FailurePredictor",
+    "load_fa_rl",
+    "make_fa_rl_modules",
+    "save_fa_rl",
     "ActorNet",
     "ConvEncoder",
     "CriticNet",

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from .._utils import moved_names
 from .bc import BCConfig, train_bc
+from .fa_rl import ChunkRegressionLoss, FailurePredictionLoss
 from .intervention import _MOVED as _intervention_moved
 from .intervention import (
     INTERVENTION_TARGET_KEYS,
@@ -52,6 +53,8 @@ __all__ = [
     "InterventionLossConfig",
     "normalized_mse",
     "RecoveryLoss",
+    "ChunkRegressionLoss",
+    "FailurePredictionLoss",
 ]
 
 # moved to data / trainers / metrics; importable from here for older code

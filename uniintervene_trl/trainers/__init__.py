@@ -3,6 +3,8 @@
 * :mod:`~uniintervene_trl.trainers.hil`: :class:`HILTrainer` (collection, replay, SAC updates);
 * :mod:`~uniintervene_trl.trainers.config`: :class:`HILConfig`, :data:`METHODS`,
   :func:`register_method`;
+* :mod:`~uniintervene_trl.trainers.fa_rl`: :func:`train_fa_rl`, :class:`FARLConfig` (the FA-RL
+  baseline's failure predictor and chunk regressor);
 * :mod:`~uniintervene_trl.trainers.methods`: :class:`AgenticConfig` and the agentic methods
   (``uniintervene``, its ablations, ``fa_rl``) registered in :data:`METHODS`;
 * :mod:`~uniintervene_trl.trainers.evaluation`: :func:`evaluate_policy`;
@@ -22,6 +24,7 @@ from __future__ import annotations
 from .checkpoints import CheckpointError, load_actor
 from .config import METHODS, HILConfig, MethodSpec, register_method
 from .evaluation import evaluate_policy
+from .fa_rl import FARLConfig, train_fa_rl
 from .hil import HILTrainer
 from .intervention import (
            InterventionTrainConfig,
@@ -33,7 +36,7 @@ from .methods import AGENTIC_METHODS, AgenticConfig, agentic_config_for, build_a
 from .recovery import evaluate_recovery_policy, train_recovery_policy
 from .value import ProxyValueTrainConfig, train_proxy_value
 
-__all__ = ["AGENTIC_METHODS", "AgenticConfig", "agentic_config_for", "build_agentic_intervention", "METHODS", "CheckpointError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy",
+__all__ = ["FARLConfig", "train_fa_rl", "AGENTIC_METHODS", "AgenticConfig", "agentic_config_for", "build_agentic_intervention", "METHODS", "CheckpointError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy",
            "load_actor", "register_method", "InterventionTrainConfig", "evaluate_intervention", "fit_normalization",
            "train_intervention", "ProxyValueTrainConfig", "train_proxy_value", "evaluate_recovery_policy",
            "train_recovery_policy"]
