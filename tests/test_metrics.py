@@ -156,3 +156,19 @@ def test_chunk_outcomes_and_takeover_sources():
     assert (s["agentic_runs"], s["followed"], s["held"], s["aborted"]) == (2, 1, 1, 0)
     assert s["unneeded"] == 1  # the second run began after progress rose 0.5 -> 0.6... over 8 steps
     assert takeover_sources([2, 2, 0], [0, 0, 0])["without_recovery"] == 1
+
+
+def test_table2_uses_the_tasks_every_row_has_and_the_agentic_table_ratio():
+    from uniintervene_trl.tables import TABLE2_ROWS, format_agentic_table, format_table2
+
+    critic = {t: {v: {"q_loss": 0.004, "f1": 0.9} for v in ("full", "future", "value", "tvr")}
+              for t in ("PickEggplant", "RAMInsertion")}
+    runs = [_rec(m, "PickEggplant", 0, 1.0, ir=0.2, steps=100) for _, m, _, _ in TABLE2_ROWS]
+    runs.append(_rec("uniintervene", "RAMInsertion", 0, 0.0, ir=0.6, steps=100))  # only Full has RAM
+    lines = format_table2(runs, critic).splitlines()
+    full = [c.strip() for c in lines[-3].strip("|").split("|")]
+    assert full[0] == "Full" and full[3:] == ["100 / 95", "20.0 / 11.1", "1 task(s), 1 run(s)"]  # Pick only
+    assert "Tasks: PickEggplant " in lines[-1]
+    runs.append(_rec("hil_serl", "PickEggplant", 0, 1.0, ir=0.4, steps=100))
+    row = [r for r in format_agentic_table(runs).splitlines() if "| PickEggplant | HIL-SERL + UniIntervene |" in r][0]
+    assert row.split("|")[7].strip() == "0.50"  # IR 0.2 / 0.4

@@ -333,8 +333,9 @@ def format_table2(runs: Sequence[Mapping], critic: Mapping, tasks: Sequence[str]
     Q-loss and Int. F1 are the critic variant's offline validation numbers (``critic``, from
     :func:`critic_variant_metrics`; "w/o Memory Goal" shares the full critic); SR and IR
     come from the online runs of the row's method (SR: mean over tasks of the seed mean; IR:
-    mean over tasks of the pooled IR). A cell averages only the tasks that have it; the
-    count of tasks and runs behind each row is its last column.
+    mean over tasks of the pooled IR). The table uses the tasks of ``tasks`` that every row
+    has online runs of (all of ``tasks`` when none has every row: a cell then averages the
+    tasks that have it); the count of tasks and runs behind each row is its last column.
 
     Examples:
         >>> critic = {"PickEggplant": {"full": {"q_loss": 0.004, "f1": 0.9}}}
@@ -345,6 +346,9 @@ def format_table2(runs: Sequence[Mapping], critic: Mapping, tasks: Sequence[str]
     from .metrics.critic_table import PAPER_TABLE2
 
     grouped = _group(runs)
+    # the tasks every row has online runs of (a row averaged over other tasks would not compare)
+    common = [t for t in tasks if all(grouped.get(m, {}).get(t) for _, m, _, _ in TABLE2_ROWS)]
+    tasks = common or list(tasks)
     head = "| Variant | Q-loss (ours / paper) | Int. F1 (ours / paper) | SR (%) | IR (%) | behind the online cells |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for label, method, variant, paper_key in TABLE2_ROWS:
@@ -365,7 +369,7 @@ def format_table2(runs: Sequence[Mapping], critic: Mapping, tasks: Sequence[str]
             f"{sr} / {p_sr:.0f}", f"{ir} / {p_ir:.1f}",
             f"{len(aggs)} task(s), {sum(a['seeds'] for a in aggs)} run(s)",
         ]) + " |")
-    lines += ["", f"Tasks: {' + '.join(tasks)} (the paper's Table 2 pair); Q-loss and Int. F1: the critic variant's "
+    lines += ["", f"Tasks: {' + '.join(tasks)} (the paper's: PickEggplant + RAMInsertion); Q-loss and Int. F1: the critic variant's "
                   "validation Eq. 4 loss and trigger F1 at tau 0.5 (offline, the same for w/o Memory Goal and Full); "
                   "SR / IR: the online runs."]
     return "\n".join(lines)
