@@ -5,7 +5,10 @@ can be downloaded here, so the observation encoder is pluggable and small (docum
 substitution): a LayerNorm MLP on the (standardized) state vector by default, or one small CNN
 per camera plus a proprio MLP (:class:`~uniintervene_trl.modules.encoders.PixelStateEncoder`)
 in the pixel modes, followed by a projection to a ``latent_dim`` latent that the twin value
-heads read. The intervention module re-uses :attr:`ProxyValue.encoder` as its frozen target
+heads read. ``encoder=`` picks another observation encoder from the registry
+(:func:`~uniintervene_trl.modules.backbones.make_encoder`: ``"mlp"``, ``"cnn"``,
+``"qwen3_vl"``, ``"siglip_gemma"``); ``"default"`` (the default) is the encoder above,
+unchanged, and artifacts saved without the field load as before. The intervention module re-uses :attr:`ProxyValue.encoder` as its frozen target
 encoder of the future head.
 
 Instruction conditioning concatenates an instruction embedding to the encoder input. With no
@@ -114,6 +117,12 @@ class ValueEncoder(nn.Module):
         latent_dim: latent (output) dimension.
         instruction_dim: instruction-embedding dimension (0: unconditioned).
         image_size: camera resolution (pixel modes).
+        backbone: ``"default"`` (the encoders above) or a registry name
+            (:func:`~uniintervene_trl.modules.backbones.make_obs_encoder`): its latent
+            (``backbone.out_features`` wide; the standardized state is what it reads as
+            ``observation``) replaces the default features before the MLP.
+        backbone_kwargs: arguments of the registry encoder (e.g. ``pretrained_path``,
+            ``config``, ``out_features``, ``lora_r``).
 
     Examples:
         >>> enc = ValueEncoder(5, hidden=(16,), latent_dim=8, instruction_dim=4)
@@ -122,7 +131,8 @@ class ValueEncoder(nn.Module):
     """
 
     def __init__(self, state_dim: int, *, obs_mode: ObsMode = "state", hidden: Sequence[int] = (256, 256),
-                 latent_dim: int = 128, instruction_dim: int = 0, image_size: int = 128):
+                 latent_dim: int = 128, instruction_dim: int = 0, image_size: int = 128,
+                 backbone: str = "default", backbone_kwargs: Mapping[str, Any] | None = None):
         super().__init__()
         if obs_mode not in OBS_MODES:
             raise ValueError(f"unknown obs_mode {obs_mode!r}")
@@ -131,7 +141,16 @@ class ValueEncoder(nn.Module):
         self.num_cameras = 0 if obs_mode == "state" else NUM_CAMERAS
         self.register_buffer("obs_loc", torch.zeros(state_dim))
         self.register_buffer("obs_scale", torch.ones(state_dim))
-        if self.num_cameras:
+        self.backbone: nn.Module | None = None
+        if backbone != "default":
+            from .backbones import make_obs_encoder  # the registry imports transformers only on use
+
+            self.pixels = None
+            self.backbone = make_obs_encoder(backbone, obs_mode, state_dim, image_size=image_size,
+                                             **dict(backbone_kwargs or {}))
+            self._backbone_inputs = [obs_keys(obs_mode).index(k) for k in self.backbone.in_keys]
+            feat = self.backbone.out_features
+        elif self.num_cameras:
             self.pixels: PixelStateEncoder | None = PixelStateEncoder(self.num_cameras, state_dim, image_size=image_size)
             feat = self.pixels.out_features
         else:
@@ -158,7 +177,11 @@ class ValueEncoder(nn.Module):
                              f"{self.num_inputs} inputs, got {len(inputs)}")
         n = self.num_cameras
         state = (inputs[n] - self.obs_loc) / self.obs_scale
-        feat = self.pixels(*inputs[:n], state) if self.pixels is not None else state
+        if self.backbone is not None:
+            obs = [*inputs[:n], state]
+            feat = self.backbone(*(obs[i] for i in self._backbone_inputs))
+        else:
+            feat = self.pixels(*inputs[:n], state) if self.pixels is not None else state
         if self.instruction_dim:
             instr = inputs[n + 1].to(feat.dtype).expand(*feat.shape[:-1], self.instruction_dim)
             feat = torch.cat([feat, instr], -1)
@@ -184,6 +207,12 @@ class ProxyValue(nn.Module):
             :class:`InstructionEmbedding`).
         image_size: camera resolution (pixel modes).
         output: ``"linear"`` or ``"sigmoid"`` heads (see above).
+        encoder: ``"default"`` (the small encoders of :class:`ValueEncoder`) or a registry
+            encoder (``"mlp"``, ``"cnn"``, ``"qwen3_vl"``, ``"siglip_gemma"``;
+            :mod:`~uniintervene_trl.modules.backbones`). Stored in :attr:`hparams` (and so in
+            saved artifacts) only when not ``"default"``.
+        encoder_kwargs: the registry encoder's arguments (JSON-serializable once stored:
+            configs become dicts), e.g. ``{"pretrained_path": "/models/Qwen3-VL-2B-Instruct"}``.
 
     Examples:
         >>> net = ProxyValue(5, hidden=(16,), latent_dim=8)
@@ -194,7 +223,8 @@ class ProxyValue(nn.Module):
 
     def __init__(self, state_dim: int, *, obs_mode: ObsMode = "state", hidden: Sequence[int] = (256, 256),
                  latent_dim: int = 128, instruction_dim: int = 0, image_size: int = 128,
-                 output: Literal["linear", "sigmoid"] = "linear"):
+                 output: Literal["linear", "sigmoid"] = "linear", encoder: str = "default",
+                 encoder_kwargs: Mapping[str, Any] | None = None):
         super().__init__()
         if output not in ("linear", "sigmoid"):
             raise ValueError(f"ProxyValue output must be 'linear' or 'sigmoid', got {output!r}")
@@ -202,9 +232,15 @@ class ProxyValue(nn.Module):
             "state_dim": int(state_dim), "obs_mode": obs_mode, "hidden": [int(h) for h in hidden],
             "latent_dim": int(latent_dim), "instruction_dim": int(instruction_dim), "image_size": int(image_size),
             "output": output}
+        if encoder != "default":  # old artifacts (no "encoder" field) stay the default
+            from .backbones import encoder_kwargs_to_json
+
+            self.hparams["encoder"] = encoder
+            self.hparams["encoder_kwargs"] = encoder_kwargs_to_json(encoder_kwargs)
         self._squash = output == "sigmoid"
         self.encoder = ValueEncoder(state_dim, obs_mode=obs_mode, hidden=hidden, latent_dim=latent_dim,
-                                    instruction_dim=instruction_dim, image_size=image_size)
+                                    instruction_dim=instruction_dim, image_size=image_size, backbone=encoder,
+                                    backbone_kwargs=encoder_kwargs)
         self.heads = nn.ModuleList(mlp(latent_dim, (latent_dim,), 1) for _ in range(2))
 
     def forward(self, *obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
