@@ -119,6 +119,12 @@ class InterventionConfig:
         tvr: ablation switch; ``False`` drops the history encoder (heads read ``V_t``).
         score: the online score ``intervention_score``: ``"risk"`` = ``sigmoid(R_hat)``
             (Eq. 5), ``"trigger"`` = the trigger head's probability.
+        encoder: observation encoder before the backbone MLP: ``"default"`` (the state
+            vector as is, or :class:`~uniintervene_trl.modules.encoders.PixelStateEncoder` in
+            pixel modes) or a registry name (``"mlp"``, ``"cnn"``, ``"qwen3_vl"``,
+            ``"siglip_gemma"``; :func:`~uniintervene_trl.modules.backbones.make_obs_encoder`).
+            Written by :meth:`to_dict` only when not ``"default"``, so older configs load.
+        encoder_kwargs: the registry encoder's arguments (JSON form: configs as dicts).
 
     Examples:
         >>> InterventionConfig(state_dim=20).future_hidden
@@ -142,9 +148,15 @@ class InterventionConfig:
     value: bool = True
     tvr: bool = True
     score: ScoreKind = "trigger"
+    encoder: str = "default"
+    encoder_kwargs: dict[str, Any] | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if self.encoder_kwargs is not None:
+            from .backbones import encoder_kwargs_to_json  # never imports transformers
+
+            object.__setattr__(self, "encoder_kwargs", encoder_kwargs_to_json(self.encoder_kwargs))
         if not self.hidden:
             raise ValueError("InterventionConfig.hidden needs at least one width")
         if self.obs_mode not in OBS_MODES:
@@ -163,6 +175,8 @@ class InterventionConfig:
         """JSON-serializable form (inverse: ``InterventionConfig(**d)``)."""
         d = asdict(self)
         d["hidden"] = list(self.hidden)
+        if self.encoder == "default" and self.encoder_kwargs is None:  # the format of older artifacts
+            del d["encoder"], d["encoder_kwargs"]
         return d
 
 
@@ -190,7 +204,15 @@ class InterventionNet(nn.Module):
         self.config = c = config
         self.register_buffer("obs_loc", torch.zeros(c.state_dim))
         self.register_buffer("obs_scale", torch.ones(c.state_dim))
-        if c.obs_mode == "state":
+        self._encoder_inputs: list[int] | None = None
+        if c.encoder != "default":
+            from .backbones import make_obs_encoder  # imports transformers only for its backbones
+
+            self.obs_encoder = make_obs_encoder(c.encoder, c.obs_mode, c.state_dim, image_size=c.image_size,
+                                                **dict(c.encoder_kwargs or {}))
+            self._encoder_inputs = [obs_keys(c.obs_mode).index(k) for k in self.obs_encoder.in_keys]
+            obs_features = self.obs_encoder.out_features
+        elif c.obs_mode == "state":
             self.obs_encoder: nn.Module | None = None
             obs_features = c.state_dim
         else:
@@ -236,7 +258,11 @@ class InterventionNet(nn.Module):
         n = self.num_obs_inputs
         obs, rest = inputs[:n], inputs[n:]
         state = (obs[-1] - self.obs_loc) / self.obs_scale
-        feats = state if self.obs_encoder is None else self.obs_encoder(*obs[:-1], state)
+        if self._encoder_inputs is not None:
+            full = [*obs[:-1], state]
+            feats = self.obs_encoder(*(full[i] for i in self._encoder_inputs))
+        else:
+            feats = state if self.obs_encoder is None else self.obs_encoder(*obs[:-1], state)
         return self.backbone(torch.cat([feats, *rest], -1))
 
     def encode_history(self, value_history: torch.Tensor) -> torch.Tensor:
