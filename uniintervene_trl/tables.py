@@ -334,8 +334,8 @@ def format_table2(runs: Sequence[Mapping], critic: Mapping, tasks: Sequence[str]
     :func:`critic_variant_metrics`; "w/o Memory Goal" shares the full critic); SR and IR
     come from the online runs of the row's method (SR: mean over tasks of the seed mean; IR:
     mean over tasks of the pooled IR). The table uses the tasks of ``tasks`` that every row
-    has online runs of (all of ``tasks`` when none has every row: a cell then averages the
-    tasks that have it); the count of tasks and runs behind each row is its last column.
+    with runs has online runs of (all of ``tasks`` when there are none: a cell then averages
+    the tasks that have it); the count of tasks and runs behind each row is its last column.
 
     Examples:
         >>> critic = {"PickEggplant": {"full": {"q_loss": 0.004, "f1": 0.9}}}
@@ -346,8 +346,9 @@ def format_table2(runs: Sequence[Mapping], critic: Mapping, tasks: Sequence[str]
     from .metrics.critic_table import PAPER_TABLE2
 
     grouped = _group(runs)
-    # the tasks every row has online runs of (a row averaged over other tasks would not compare)
-    common = [t for t in tasks if all(grouped.get(m, {}).get(t) for _, m, _, _ in TABLE2_ROWS)]
+    # the tasks every row with runs has online runs of (a row averaged over other tasks would not compare)
+    present = [m for _, m, _, _ in TABLE2_ROWS if grouped.get(m)]
+    common = [t for t in tasks if present and all(grouped[m].get(t) for m in present)]
     tasks = common or list(tasks)
     head = "| Variant | Q-loss (ours / paper) | Int. F1 (ours / paper) | SR (%) | IR (%) | behind the online cells |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]

@@ -34,7 +34,8 @@ METHOD_NAMES = {"bc": "BC (pi0.5-SFT row)", "hil_serl": "HIL-SERL", "fa_rl": "HI
                 "uniintervene": "HIL-SERL + UniIntervene",
                 "uniintervene_no_future": "UniIntervene w/o Future", "uniintervene_no_value": "UniIntervene w/o Value",
                 "uniintervene_no_tvr": "UniIntervene w/o TVR",
-                "uniintervene_no_memory_goal": "UniIntervene w/o Memory Goal"}
+                "uniintervene_no_memory_goal": "UniIntervene w/o Memory Goal",
+                "uniintervene_expert_recovery": "UniIntervene trigger + expert chunks (privileged diagnostic)"}
 #: the paper's task order (table columns)
 TASK_ORDER = ("PickEggplant", "TubeInsertion", "RAMInsertion", "WipeWhiteboard", "FoldTowel")
 
