@@ -26,6 +26,23 @@ offline Q-loss / Int. F1 columns come from ``--critic-variants`` (written from
 ``recipes/diagnose_agentic.py``) fills the ``agentic_diagnosis`` section: where the human steps
 still come from.
 
+The README figures are data too, drawn in two steps so that a clone without ``runs/`` (CI)
+can redraw them:
+
+    python recipes/make_table.py --export-figures --runs runs --figures docs/figures
+
+``--export-figures`` reads ``--runs`` (:mod:`uniintervene_trl.viz.figure_data`) and writes
+``--figure-data`` (default ``docs/results/figure_data/``): ``learning_curves.json`` (IR and
+training success per env-step bin, evaluation SR, mean / min / max / std over the finished
+seeds), ``value_overlays.json`` (the proxy value over normalized time of held-out successful
+and failed rollouts), ``trigger_cases.json`` (``V``, ``s_int`` and the firing step on one failed
+RAMInsertion and one FoldTowel rollout) and ``memory_map.json`` (recovery-memory items per
+progress bin, goal-minus-query lift). ``--figures DIR`` draws, from those JSON files alone,
+``DIR/learning_curves.png`` (Table 1's methods, SR and IR per task),
+``DIR/learning_curves_ablations.png`` (every method on PickEggplant), ``DIR/value_overlays.png``,
+``DIR/trigger_cases.png`` and ``DIR/memory_map.png``; a missing JSON skips its figure with a
+note. When ``--results`` does not exist, the figure steps still run and the tables are skipped.
+
 ``--critic`` writes the value-risk critic table instead (``<runs>/value/<task>/quality.json``
 and ``<runs>/intervention/<task>/metrics.json``, see ``recipes/train_value.py`` and
 ``recipes/train_intervention.py``).
@@ -65,6 +82,77 @@ from uniintervene_trl.trainers.methods import AGENTIC_METHODS
 
 DEFAULT_CRITIC_VARIANTS = "docs/results/critic_variants.json"
 DEFAULT_AGENTIC_DIAGNOSIS = "docs/results/agentic_diagnosis.json"
+DEFAULT_FIGURE_DATA = "docs/results/figure_data"
+#: Table 1's methods (the learning-curve figure); the ablations get their own PickEggplant figure
+FIGURE_METHODS = ("bc", "hil_serl", "fa_rl", "uniintervene")
+ABLATION_TASK = "PickEggplant"
+
+
+def export_figures(runs: str, out_dir: str) -> list[str]:
+    """Write the figure data of ``runs`` to ``out_dir/<name>.json`` (atomically); a figure whose inputs are missing is skipped."""
+    from uniintervene_trl.viz import (
+        export_learning_curves,
+        export_memory_map,
+        export_trigger_cases,
+        export_value_overlays,
+    )
+
+    written = []
+    for name, fn in (("learning_curves", export_learning_curves), ("value_overlays", export_value_overlays),
+                     ("trigger_cases", export_trigger_cases), ("memory_map", export_memory_map)):
+        try:
+            data = fn(runs)
+        except (FileNotFoundError, ValueError) as e:
+            print(f"--export-figures: skipped {name}: {e}")
+            continue
+        if not data.get("methods", data.get("cases", data.get("tasks"))):
+            print(f"--export-figures: skipped {name}: nothing of it under {runs}")
+            continue
+        path = os.path.join(out_dir, f"{name}.json")
+        text = json.dumps({"source": f"recipes/make_table.py --export-figures --runs {runs}", **data},
+                          separators=(",", ":"))
+        atomic_write_text(path, text + "\n")
+        print(f"wrote {path} ({len(text) / 1024:.0f} KB)")
+        written.append(path)
+    return written
+
+
+def draw_figures(data_dir: str, out_dir: str) -> list[str]:
+    """Draw the README figures from the JSON files of ``data_dir`` into ``out_dir``; a missing JSON skips its figures."""
+    from uniintervene_trl.viz import (
+        plot_memory_map,
+        plot_method_curves,
+        plot_trigger_cases,
+        plot_value_overlays,
+    )
+
+    def lc_main(d: dict, out: str) -> str:
+        return plot_method_curves(d, out, methods=[m for m in FIGURE_METHODS if m in d["methods"]])
+
+    def lc_ablations(d: dict, out: str) -> str:
+        return plot_method_curves(d, out, tasks=[ABLATION_TASK],
+                                  title=f"{ABLATION_TASK}: every method and ablation (mean, min-max band over seeds)")
+
+    plots = (("learning_curves", "learning_curves.png", lc_main),
+             ("learning_curves", "learning_curves_ablations.png", lc_ablations),
+             ("value_overlays", "value_overlays.png", plot_value_overlays),
+             ("trigger_cases", "trigger_cases.png", plot_trigger_cases),
+             ("memory_map", "memory_map.png", plot_memory_map))
+    written = []
+    for name, png, fn in plots:
+        path = os.path.join(data_dir, f"{name}.json")
+        if not os.path.isfile(path):
+            print(f"--figures: skipped {png}: no {path} (run --export-figures where runs/ exists)")
+            continue
+        with open(path) as f:
+            data = json.load(f)
+        try:
+            written.append(fn(data, os.path.join(out_dir, png)))
+        except (KeyError, ValueError) as e:
+            print(f"--figures: skipped {png}: {path}: {e!r}")
+            continue
+        print(f"wrote {written[-1]}")
+    return written
 
 
 def _default_settings() -> dict:
@@ -90,6 +178,12 @@ def main() -> None:
     p.add_argument("--out", default=None, help="also write the tables to this markdown file")
     p.add_argument("--readme", default=None, help="replace the marked tables in this file (e.g. README.md)")
     p.add_argument("--curves", default=None, help="folder for learning-curve PNGs")
+    p.add_argument("--export-figures", action="store_true",
+                   help="first write the figure data of --runs to --figure-data (JSON)")
+    p.add_argument("--figure-data", default=DEFAULT_FIGURE_DATA,
+                   help="folder of the figure data JSON files (default %(default)s)")
+    p.add_argument("--figures", default=None, metavar="DIR",
+                   help="draw the README figures from --figure-data into DIR (e.g. docs/figures)")
     p.add_argument("--critic", action="store_true", help="the value-risk critic table instead of Table 1")
     p.add_argument("--recovery", default=DEFAULT_RECOVERY_RESULTS,
                    help="recovery records (recipes/build_memory.py, train_recovery.py); with --readme they fill "
@@ -108,6 +202,13 @@ def main() -> None:
                    help="with --critic: intervention roots, one per training seed (default <runs>/intervention)")
     args = p.parse_args()
     methods = args.methods
+    if args.export_figures:
+        export_figures(args.runs, args.figure_data)
+    if args.figures:
+        draw_figures(args.figure_data, args.figures)
+    if (args.export_figures or args.figures) and not args.critic and not os.path.exists(args.results):
+        print(f"make_table.py: no {args.results}: tables skipped")
+        return
     if args.export_critic:
         critic = critic_variant_metrics(os.path.join(args.runs, "intervention"))
         if not critic:
