@@ -52,6 +52,7 @@ from __future__ import annotations
 
 from .recovery_actor import RecoveryActor
 from .recovery_policy import (
+    RecoveryInputs,
     RecoveryPolicy,
     RecoveryPolicyConfig,
     load_recovery_policy,
@@ -69,6 +70,7 @@ from .recovery_tokens import (
 
 __all__ = [
     "RecoveryActor",
+    "RecoveryInputs",
     "RecoveryPolicy",
     "RecoveryPolicyConfig",
     "load_recovery_policy",

@@ -16,7 +16,7 @@ from .._keys import (
     RECOVERY_LOGITS_KEY,
     RECOVERY_TOKENS_KEY,
 )
-from .recovery_policy import RecoveryPolicy, recovery_in_keys
+from .recovery_policy import RecoveryPolicy
 from .recovery_tokens import strip_token_sequences
 
 __all__ = ["RecoveryActor"]
@@ -26,7 +26,8 @@ class RecoveryActor(TensorDictModuleBase):
     """The per-step TensorDict interface of ``pi_rec``: inputs -> tokens, decoded chunk, validity.
 
     Reads :func:`recovery_in_keys` (``observation``, the goal keys unless ``goal=False``,
-    ``instruction_embedding`` unless ``instruction_dim = 0``), greedily decodes the token
+    ``instruction_embedding`` unless ``instruction_dim = 0``; with a camera encoder also the
+    cameras of ``o_t`` and of the goal, :attr:`RecoveryPolicy.in_keys`), greedily decodes the token
     rows (:meth:`RecoveryPolicy.generate`), strips the specials and decodes the content
     with ``tokenizer.decode`` into a float32 chunk and a validity flag. A row the tokenizer
     cannot decode into a well-formed chunk (wrong number of coefficients) is
@@ -44,7 +45,7 @@ class RecoveryActor(TensorDictModuleBase):
         tokenizer: a fitted tokenizer with ``decode(list[list[int]]) -> (chunks [N, H, D],
             valid [N])`` and ``vocab_size <= policy.config.vocab_size``.
         in_keys: the input keys in :meth:`RecoveryPolicy.forward` order (default
-            :func:`recovery_in_keys` of the policy's config).
+            :attr:`RecoveryPolicy.in_keys`, :func:`recovery_in_keys` of the policy's config).
         write_logits: also write the masked greedy step logits.
         chunk_shape: ``(H, D)`` of a chunk (default: the tokenizer's ``config.horizon`` /
             ``config.action_dim`` if it has them, else ``(8, 7)``).
@@ -75,7 +76,7 @@ class RecoveryActor(TensorDictModuleBase):
         if tok_vocab > cfg.vocab_size:
             raise ValueError(f"the tokenizer's vocabulary ({tok_vocab}) exceeds the policy's vocab_size "
                              f"({cfg.vocab_size}): its ids would collide with PAD/BOS/EOS")
-        default = recovery_in_keys(goal=cfg.goal, instruction=cfg.instruction_dim > 0)
+        default = policy.in_keys
         in_keys = default if in_keys is None else list(in_keys)
         if len(in_keys) != len(default):
             raise ValueError(f"in_keys must name {len(default)} entries ({default}), got {in_keys}")
@@ -90,13 +91,8 @@ class RecoveryActor(TensorDictModuleBase):
         self.out_keys = [RECOVERY_TOKENS_KEY, RECOVERY_CHUNK_KEY, RECOVERY_CHUNK_VALID_KEY] + (
             [RECOVERY_LOGITS_KEY] if write_logits else [])
 
-    def _inputs(self, td: TensorDictBase) -> tuple[torch.Tensor | None, ...]:
-        cfg = self.policy.config
-        values = [td[k] for k in self.in_keys]  # a missing key is a KeyError
-        obs = values.pop(0)
-        goal_obs, goal_state = (values.pop(0), values.pop(0)) if cfg.goal else (None, None)
-        instruction = values.pop(0) if cfg.instruction_dim else None
-        return obs, goal_obs, goal_state, instruction
+    def _inputs(self, td: TensorDictBase) -> tuple[Any, ...]:
+        return self.policy.read_inputs(td, self.in_keys)  # a missing key is a KeyError
 
     def decode_tokens(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Token rows ``[..., L]`` -> ``(chunk [..., H, D] float32, valid [..., 1] bool)``."""

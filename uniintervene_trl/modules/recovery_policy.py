@@ -11,27 +11,40 @@ KV-cached greedy :meth:`~RecoveryPolicy.generate`) and :func:`save_recovery_poli
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
 import torch.nn.functional as F
-from tensordict import NestedKey
+from tensordict import NestedKey, TensorDictBase
 from torch import nn
 
-from .._keys import GOAL_OBSERVATION_KEY, GOAL_STATE_KEY, INSTRUCTION_EMBEDDING_KEY, OBSERVATION_KEY
+from .._keys import (
+    GOAL_KEY,
+    GOAL_OBSERVATION_KEY,
+    GOAL_STATE_KEY,
+    INSTRUCTION_EMBEDDING_KEY,
+    OBS_MODES,
+    OBSERVATION_KEY,
+    ObsMode,
+)
 from ._artifacts import CONFIG_FILE, ArtifactMessages, load_artifact, save_artifact
 from .encoders import mlp
 from .recovery_tokens import special_token_ids
 
 __all__ = [
+    "RecoveryInputs",
     "RecoveryPolicy",
     "RecoveryPolicyConfig",
     "load_recovery_policy",
     "recovery_in_keys",
     "save_recovery_policy",
 ]
+
+#: an observation input of the policy: the state vector ``[..., dim]``, or, with a camera
+#: encoder, the tuple ``(*cameras [..., 3, H, W], state [..., dim])``
+RecoveryInputs = torch.Tensor | tuple[torch.Tensor, ...]
 
 _FORMAT = "uniintervene_trl.recovery_policy/1"
 _MESSAGES = ArtifactMessages.named("recovery-policy")
@@ -58,11 +71,31 @@ class RecoveryPolicyConfig:
         context_hidden: hidden widths of the context MLP [U: (256, 256)].
         dropout: dropout of the Transformer layers (training only).
         goal: read the goal ``(o_g, s_g)``; ``False`` is the "w/o Memory Goal" ablation.
+        encoder: observation encoder before the context MLP: ``"default"`` (the standardized
+            vectors as they are: today's policy) or a registry name (``"mlp"``, ``"cnn"``,
+            ``"qwen3_vl"``, ``"siglip_gemma"``;
+            :func:`~uniintervene_trl.modules.backbones.make_obs_encoder`). One encoder is
+            shared by ``o_t`` and ``o_g`` (so ``goal_obs_dim`` must equal ``obs_dim``); ``s_g``
+            and the instruction enter the context MLP as before. A camera encoder (all but
+            ``"mlp"``) needs a pixel ``obs_mode`` and reads the cameras of ``o_t``
+            (``pixels_scene``, ``pixels_wrist``) and, with ``goal``, of the goal
+            (``("recovery_goal", "pixels_scene")``, ...), which the state-mode recovery
+            memory does not store: a missing goal image is a ``KeyError`` naming the key.
+        encoder_kwargs: the registry encoder's arguments (JSON form: configs as dicts).
+        obs_mode: ``"state"`` or a pixel mode (only for a camera ``encoder``).
+
+    ``encoder``, ``encoder_kwargs`` and ``obs_mode`` are written by :meth:`to_dict` only when
+    not at their defaults, so older configs (and artifacts) load and new default ones are
+    unchanged.
 
     Examples:
         >>> cfg = RecoveryPolicyConfig(obs_dim=10, goal_obs_dim=10, goal_state_dim=7, vocab_size=100)
-        >>> cfg.to_dict()["width"], RecoveryPolicyConfig(**cfg.to_dict()) == cfg
-        (256, True)
+        >>> cfg.to_dict()["width"], RecoveryPolicyConfig(**cfg.to_dict()) == cfg, "encoder" in cfg.to_dict()
+        (256, True, False)
+        >>> enc = RecoveryPolicyConfig(obs_dim=10, goal_obs_dim=10, goal_state_dim=7, encoder="mlp",
+        ...                            encoder_kwargs={"out_features": 32})
+        >>> enc.to_dict()["encoder"], RecoveryPolicyConfig(**enc.to_dict()) == enc
+        ('mlp', True)
     """
 
     obs_dim: int
@@ -78,9 +111,26 @@ class RecoveryPolicyConfig:
     context_hidden: tuple[int, ...] = (256, 256)
     dropout: float = 0.0
     goal: bool = True
+    encoder: str = "default"
+    encoder_kwargs: dict[str, Any] | None = None
+    obs_mode: ObsMode = "state"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "context_hidden", tuple(int(h) for h in self.context_hidden))
+        if self.encoder_kwargs is not None:
+            from .backbones import encoder_kwargs_to_json  # never imports transformers
+
+            object.__setattr__(self, "encoder_kwargs", encoder_kwargs_to_json(self.encoder_kwargs))
+        if self.obs_mode not in OBS_MODES:
+            raise ValueError(f"unknown obs_mode {self.obs_mode!r}")
+        if self.encoder == "default":
+            if self.obs_mode != "state" or self.encoder_kwargs is not None:
+                raise ValueError("the default recovery encoder reads state vectors only: obs_mode "
+                                 f"{self.obs_mode!r} / encoder_kwargs need a registry encoder (encoder='mlp', 'cnn', "
+                                 "'qwen3_vl' or 'siglip_gemma')")
+        elif self.goal and self.goal_obs_dim != self.obs_dim:
+            raise ValueError(f"encoder {self.encoder!r} is shared by o_t and o_g: goal_obs_dim ({self.goal_obs_dim}) "
+                             f"must equal obs_dim ({self.obs_dim})")
         if self.obs_dim < 1:
             raise ValueError(f"obs_dim must be positive, got {self.obs_dim}")
         if self.goal and (self.goal_obs_dim < 1 or self.goal_state_dim < 1):
@@ -95,21 +145,34 @@ class RecoveryPolicyConfig:
         """JSON-serializable constructor arguments."""
         d = asdict(self)
         d["context_hidden"] = list(self.context_hidden)
+        for name, default in (("encoder", "default"), ("encoder_kwargs", None), ("obs_mode", "state")):
+            if d[name] == default:  # the format of older artifacts
+                del d[name]
         return d
 
 
-def recovery_in_keys(goal: bool = True, instruction: bool = False) -> list[NestedKey]:
+def recovery_in_keys(goal: bool = True, instruction: bool = False, cameras: Sequence[str] = ()
+                     ) -> list[NestedKey]:
     """The TensorDict keys a recovery policy reads, in its input order.
+
+    Args:
+        goal: the policy reads the goal ``(o_g, s_g)``.
+        instruction: the policy reads the instruction embedding.
+        cameras: the camera keys its encoder reads (none by default; a camera encoder's
+            :attr:`RecoveryPolicy.cameras`): they come before ``observation``, and the goal's
+            (under ``"recovery_goal"``) before its observation.
 
     Examples:
         >>> recovery_in_keys(goal=True, instruction=True)
         ['observation', ('recovery_goal', 'observation'), ('recovery_goal', 'state'), 'instruction_embedding']
         >>> recovery_in_keys(goal=False)
         ['observation']
+        >>> recovery_in_keys(cameras=["pixels_scene"])
+        ['pixels_scene', 'observation', ('recovery_goal', 'pixels_scene'), ('recovery_goal', 'observation'), ('recovery_goal', 'state')]
     """
-    keys: list[NestedKey] = [OBSERVATION_KEY]
+    keys: list[NestedKey] = [*cameras, OBSERVATION_KEY]
     if goal:
-        keys += [GOAL_OBSERVATION_KEY, GOAL_STATE_KEY]
+        keys += [*((GOAL_KEY, c) for c in cameras), GOAL_OBSERVATION_KEY, GOAL_STATE_KEY]
     if instruction:
         keys.append(INSTRUCTION_EMBEDDING_KEY)
     return keys
@@ -148,13 +211,25 @@ class RecoveryPolicy(nn.Module):
         self.num_classes = c.vocab_size + 3
         self.register_buffer("obs_loc", torch.zeros(c.obs_dim))
         self.register_buffer("obs_scale", torch.ones(c.obs_dim))
-        in_dim = c.obs_dim + c.instruction_dim
+        self.obs_encoder: nn.Module | None = None
+        #: the camera keys the encoder reads (before ``observation``; empty without one)
+        self.cameras: list[str] = []
+        self._reads_state = True
+        obs_features, goal_features = c.obs_dim, c.goal_obs_dim
+        if c.encoder != "default":
+            from .backbones import make_obs_encoder  # imports transformers only for its backbones
+
+            self.obs_encoder = make_obs_encoder(c.encoder, c.obs_mode, c.obs_dim, **dict(c.encoder_kwargs or {}))
+            self.cameras = [k for k in self.obs_encoder.in_keys if k != OBSERVATION_KEY]
+            self._reads_state = OBSERVATION_KEY in self.obs_encoder.in_keys
+            obs_features = goal_features = int(self.obs_encoder.out_features)
+        in_dim = obs_features + c.instruction_dim
         if c.goal:
             self.register_buffer("goal_obs_loc", torch.zeros(c.goal_obs_dim))
             self.register_buffer("goal_obs_scale", torch.ones(c.goal_obs_dim))
             self.register_buffer("goal_state_loc", torch.zeros(c.goal_state_dim))
             self.register_buffer("goal_state_scale", torch.ones(c.goal_state_dim))
-            in_dim += c.goal_obs_dim + c.goal_state_dim
+            in_dim += goal_features + c.goal_state_dim
         self.context = mlp(in_dim, c.context_hidden, c.width)
         self.token_embedding = nn.Embedding(self.num_classes, c.width)
         self.position_embedding = nn.Parameter(torch.zeros(c.max_len + 1, c.width))
@@ -169,6 +244,61 @@ class RecoveryPolicy(nn.Module):
         banned = torch.zeros(self.num_classes)
         banned[[self.pad_id, self.bos_id]] = float("-inf")
         self.register_buffer("banned_logits", banned, persistent=False)
+
+    # ---------------------------------------------------------------- inputs
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """The TensorDict keys this policy reads, in input order (:func:`recovery_in_keys`)."""
+        c = self.config
+        return recovery_in_keys(c.goal, c.instruction_dim > 0, self.cameras)
+
+    def group_inputs(self, values: Sequence[torch.Tensor]) -> tuple[RecoveryInputs, RecoveryInputs | None,
+                                                                     torch.Tensor | None, torch.Tensor | None]:
+        """``(obs, goal_obs, goal_state, instruction)`` from tensors in :attr:`in_keys` order.
+
+        With a camera encoder ``obs`` / ``goal_obs`` are the tuples ``(*cameras, state)``.
+
+        Examples:
+            >>> pi = RecoveryPolicy(RecoveryPolicyConfig(obs_dim=2, goal=False, vocab_size=4, width=8, heads=2,
+            ...                                          ff_dim=8, context_hidden=(8,)))
+            >>> pi.group_inputs([torch.zeros(2)])
+            (tensor([0., 0.]), None, None, None)
+        """
+        c, n = self.config, len(self.cameras)
+        values = list(values)
+        if len(values) != len(self.in_keys):
+            raise ValueError(f"expected {len(self.in_keys)} inputs ({self.in_keys}), got {len(values)}")
+
+        def take() -> RecoveryInputs:
+            part = [values.pop(0) for _ in range(n + 1)]
+            return tuple(part) if n else part[0]
+
+        obs = take()
+        goal_obs, goal_state = (take(), values.pop(0)) if c.goal else (None, None)
+        instruction = values.pop(0) if c.instruction_dim else None
+        return obs, goal_obs, goal_state, instruction
+
+    def read_inputs(self, td: TensorDictBase, keys: Sequence[NestedKey] | None = None
+                    ) -> tuple[RecoveryInputs, RecoveryInputs | None, torch.Tensor | None, torch.Tensor | None]:
+        """:meth:`group_inputs` of ``td[k]`` for ``k`` in ``keys`` (default :attr:`in_keys`).
+
+        Raises:
+            KeyError: a key is missing; a missing goal image names the key and why.
+        """
+        keys = self.in_keys if keys is None else list(keys)
+        goal_cameras = {(GOAL_KEY, k) for k in self.cameras} if self.config.goal else set()
+        values = []
+        for key in keys:
+            try:
+                values.append(td[key])
+            except KeyError:
+                if key in goal_cameras or (isinstance(key, tuple) and tuple(key) in goal_cameras):
+                    raise KeyError(
+                        f"recovery policy with encoder {self.config.encoder!r} encodes the goal image {key!r}, "
+                        "which this TensorDict lacks (the state-mode recovery memory stores no goal images): "
+                        "add the goal cameras, or use goal=False or encoder='mlp'") from None
+                raise
+        return self.group_inputs(values)
 
     # ---------------------------------------------------------------- normalization
     @torch.no_grad()
@@ -207,18 +337,19 @@ class RecoveryPolicy(nn.Module):
         self.set_normalization(stats(obs), stats(goal_obs), stats(goal_state), min_scale=min_scale)
 
     # ---------------------------------------------------------------- network
-    def encode_context(self, obs: torch.Tensor, goal_obs: torch.Tensor | None = None,
+    def encode_context(self, obs: RecoveryInputs, goal_obs: RecoveryInputs | None = None,
                        goal_state: torch.Tensor | None = None, instruction: torch.Tensor | None = None
                        ) -> torch.Tensor:
         """The context (prefix) vector ``[..., width]`` of the inputs ``[..., dim]``."""
         c = self.config
         dtype = self.obs_loc.dtype
-        lead = obs.shape[:-1]
-        parts = [(obs.to(dtype) - self.obs_loc) / self.obs_scale]
+        obs_state = obs[-1] if isinstance(obs, (tuple, list)) else obs
+        lead = obs_state.shape[:-1]
+        parts = [self._encode(obs, self.obs_loc, self.obs_scale, "obs")]
         if c.goal:
             if goal_obs is None or goal_state is None:
                 raise ValueError("this recovery policy is goal-conditioned (goal=True): pass goal_obs and goal_state")
-            parts.append((goal_obs.to(dtype) - self.goal_obs_loc) / self.goal_obs_scale)
+            parts.append(self._encode(goal_obs, self.goal_obs_loc, self.goal_obs_scale, "goal_obs"))
             parts.append((goal_state.to(dtype) - self.goal_state_loc) / self.goal_state_scale)
         if c.instruction_dim:
             if instruction is None:
@@ -227,6 +358,23 @@ class RecoveryPolicy(nn.Module):
         parts = [p.expand(*lead, p.shape[-1]) for p in parts]
         return self.context(torch.cat(parts, -1))
 
+    def _encode(self, x: RecoveryInputs, loc: torch.Tensor, scale: torch.Tensor, what: str) -> torch.Tensor:
+        """The standardized state (and cameras) of one observation through the encoder, if any."""
+        n = len(self.cameras)
+        parts = tuple(x) if isinstance(x, (tuple, list)) else (x,)
+        if len(parts) != n + 1:
+            raise ValueError(f"{what}: expected {n + 1} tensors ({self.cameras + [OBSERVATION_KEY]}), got {len(parts)}"
+                             + (" (a camera encoder takes the tuple (*cameras, state))" if n else ""))
+        state = (parts[-1].to(loc.dtype) - loc) / scale
+        if self.obs_encoder is None:
+            return state
+        lead = state.shape[:-1]
+        flat = [p.reshape(-1, *p.shape[len(lead):]) for p in parts[:-1]]
+        if self._reads_state:
+            flat.append(state.reshape(-1, state.shape[-1]))
+        feats = self.obs_encoder(*flat)
+        return feats.to(loc.dtype).reshape(*lead, feats.shape[-1])
+
     def _decode_logits(self, ctx: torch.Tensor, tokens_in: torch.Tensor) -> torch.Tensor:
         """Logits ``[N, L, V + 3]`` of flat contexts ``[N, width]`` and inputs ``[N, L]``."""
         n = tokens_in.shape[-1] + 1
@@ -234,13 +382,15 @@ class RecoveryPolicy(nn.Module):
         h = self.decoder(x, mask=self.causal_mask[:n, :n], is_causal=True)
         return self.head(self.norm(h[:, 1:]))
 
-    def forward(self, obs: torch.Tensor, goal_obs: torch.Tensor | None, goal_state: torch.Tensor | None,
+    def forward(self, obs: RecoveryInputs, goal_obs: RecoveryInputs | None, goal_state: torch.Tensor | None,
                 instruction: torch.Tensor | None, tokens_in: torch.Tensor) -> torch.Tensor:
         """Teacher-forced logits ``[..., L, V + 3]``; ``tokens_in = BOS + target[..., :-1]``.
 
         Args:
-            obs: ``o_t`` ``[..., obs_dim]``.
-            goal_obs: ``o_g`` ``[..., goal_obs_dim]`` (``None`` when ``goal=False``).
+            obs: ``o_t`` ``[..., obs_dim]`` (with a camera encoder the tuple
+                ``(*cameras [..., 3, H, W], state [..., obs_dim])``, :attr:`cameras` order).
+            goal_obs: ``o_g`` ``[..., goal_obs_dim]`` (likewise a tuple with a camera encoder;
+                ``None`` when ``goal=False``).
             goal_state: ``s_g`` ``[..., goal_state_dim]`` (``None`` when ``goal=False``).
             instruction: ``[..., instruction_dim]`` (``None`` when ``instruction_dim = 0``).
             tokens_in: decoder inputs ``[..., L]``, ``L <= max_len``
@@ -294,7 +444,7 @@ class RecoveryPolicy(nn.Module):
         return x
 
     @torch.no_grad()
-    def generate(self, obs: torch.Tensor, goal_obs: torch.Tensor | None = None,
+    def generate(self, obs: RecoveryInputs, goal_obs: RecoveryInputs | None = None,
                  goal_state: torch.Tensor | None = None, instruction: torch.Tensor | None = None,
                  max_len: int | None = None, *, use_cache: bool = True, return_logits: bool = False
                  ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:

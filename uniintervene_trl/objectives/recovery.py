@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
 
 from .._keys import (
+    GOAL_KEY,
     GOAL_OBSERVATION_KEY,
     GOAL_STATE_KEY,
     INSTRUCTION_EMBEDDING_KEY,
@@ -106,22 +107,27 @@ class RecoveryLoss(KeyedLossModule):
         self.sequence_accuracy = sequence_accuracy
         self.out_keys = ["loss_recovery", "token_accuracy"] + (["sequence_accuracy"] if sequence_accuracy else [])
 
-    def policy_inputs(self, tensordict: TensorDictBase) -> tuple[torch.Tensor | None, ...]:
-        """``(obs, goal_obs, goal_state, instruction)`` of a batch under the configured keys."""
-        tk, cfg = self.tensor_keys, self.policy.config
-        return (tensordict[tk.observation],  # indexing: a missing key is a KeyError (``get`` gives None)
-                tensordict[tk.goal_observation] if cfg.goal else None,
-                tensordict[tk.goal_state] if cfg.goal else None,
-                tensordict[tk.instruction] if cfg.instruction_dim else None)
-
-    def _set_in_keys(self) -> None:
-        tk, cfg = self.tensor_keys, self.policy.config
-        keys = [tk.observation]
+    def _policy_keys(self) -> list[NestedKey]:
+        """The policy's input keys under the configured names (camera keys keep their defaults)."""
+        tk, cfg, cams = self.tensor_keys, self.policy.config, self.policy.cameras
+        keys: list[NestedKey] = [*cams, tk.observation]
         if cfg.goal:
-            keys += [tk.goal_observation, tk.goal_state]
+            keys += [*((GOAL_KEY, c) for c in cams), tk.goal_observation, tk.goal_state]
         if cfg.instruction_dim:
             keys.append(tk.instruction)
-        self._in_keys = keys + [tk.tokens]
+        return keys
+
+    def policy_inputs(self, tensordict: TensorDictBase) -> tuple[torch.Tensor | tuple | None, ...]:
+        """``(obs, goal_obs, goal_state, instruction)`` of a batch under the configured keys.
+
+        With a camera encoder ``obs`` / ``goal_obs`` are ``(*cameras, state)`` tuples
+        (:meth:`~uniintervene_trl.modules.recovery_policy.RecoveryPolicy.group_inputs`); a
+        missing key is a ``KeyError`` (a missing goal image says so).
+        """
+        return self.policy.read_inputs(tensordict, self._policy_keys())
+
+    def _set_in_keys(self) -> None:
+        self._in_keys = self._policy_keys() + [self.tensor_keys.tokens]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """The Eq. 8 loss and accuracies of a batch (see the class docstring)."""
