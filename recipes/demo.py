@@ -9,11 +9,17 @@ resumes / skips the finished stages), prints the HIL-SERL vs UniIntervene SR / I
 re-runs one training episode of the trained UniIntervene policy in the sim (the simulated human
 and the agentic intervention on, the run's next training-episode seed) and writes
 
-* ``<out>/demo.rrd``: both cameras, the TCP path in 3D, the value, the intervention score, the
-  intervener timeline (0 policy / 1 agentic / 2 human) and the retrieved goal's memory index
-  (-1: none) on the ``step`` timeline (open with ``rerun <out>/demo.rrd``);
+* ``<out>/demo.rrd`` and its blueprint ``<out>/demo.rbl``: the rerun views of
+  ``uniintervene_trl.viz.EpisodeViews`` (both cameras, the TCP path with the workspace limits,
+  the value / ``s_int`` / ``R_hat`` / risk, who acted as a state timeline, privileged progress, the
+  retrieved goals and executed chunks; open with ``rerun <out>/demo.rrd``);
+* ``<out>/demo_view.png``: a still of that view rendered headless from the recording;
 * ``<out>/value_trigger.png``: the value and the intervention score over that episode, the
   agentic chunks and the human steps shaded.
+
+``--replay RUN_DIR [--root runs]`` skips the pipeline and only replays and records one training
+episode of an existing agentic run (e.g. ``runs/uniintervene/PickEggplant/seed_0``; the README's
+still of the rerun view comes from there).
 
 ``--experts``: the former showcase, each task's scripted expert on ``--seeds`` seeds, with a
 table (task, success rate, mean steps, mean final progress), ``<out>/demo.rrd`` and
@@ -37,7 +43,14 @@ import ur7e_envs  # noqa: E402
 from PIL import Image  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
-from uniintervene_trl.viz import EpisodeRecorder, plot_value_trigger  # noqa: E402
+from uniintervene_trl.viz import (  # noqa: E402
+    EpisodeRecorder,
+    EpisodeViews,
+    WorkspaceLimits,
+    episode_frames,
+    plot_value_trigger,
+)
+from uniintervene_trl.viz.snapshot import render_snapshot  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 INTERVENERS = {0: "policy", 1: "agentic", 2: "human"}
@@ -92,103 +105,89 @@ def experts(args: argparse.Namespace) -> None:
 
 
 # ------------------------------------------------------------------ the pipeline demo (default)
-def write_episode(frames: list[dict], out_dir: str, prefix: str, threshold: float = 0.5) -> tuple[str, str]:
-    """Write one agentic episode to ``<out_dir>/demo.rrd`` and ``<out_dir>/value_trigger.png``.
+def write_episode(trajectory, cameras: dict, out_dir: str, prefix: str, *, task: str, threshold: float = 0.5,
+                  memory=None, limits: WorkspaceLimits | None = None) -> tuple[str, str, str]:
+    """Write one agentic episode: ``demo.rrd`` (+ ``demo.rbl``), ``value_trigger.png`` and ``demo_view.png``.
 
     Args:
-        frames: per step a dict with ``images`` (name -> HxWx3 uint8, may be empty), ``tcp``
-            (xyz), ``value``, ``score`` (NaN: not scored), ``intervener`` (0 / 1 / 2),
-            ``goal_index`` (-1: none) and ``progress``.
+        trajectory: the ``[T]`` rollout (the agentic transform's keys in it).
+        cameras: camera name -> ``[T+1, H, W, 3]`` frames (``uniintervene_trl.trainers.rendered_rollout``).
         out_dir: output folder.
         prefix: the rerun entity prefix (e.g. ``PickEggplant/uniintervene``).
-        threshold: ``tau_int`` drawn in the PNG.
+        task: the task (its workspace limits are drawn).
+        threshold: ``tau_int``.
+        memory: the recovery memory the goal indices refer to.
+        limits: the episode's workspace / pose limits (default: the task's, from a probe env).
 
     Returns:
-        ``(rrd path, png path)``.
+        ``(rrd path, value / trigger png, still of the rerun view png)``.
     """
     os.makedirs(out_dir, exist_ok=True)
-    rrd, png = os.path.join(out_dir, "demo.rrd"), os.path.join(out_dir, "value_trigger.png")
-    recorder = EpisodeRecorder(rrd, application_id="uniintervene_demo")
-    for step, fr in enumerate(frames):
-        scalars = {"value": fr["value"], "intervener": fr["intervener"], "goal_index": fr["goal_index"],
-                   "progress": fr["progress"]}
-        if np.isfinite(fr["score"]):
-            scalars["intervention_score"] = fr["score"]
-        recorder.log_step(prefix, step, images=fr.get("images") or None, tcp_pos=fr["tcp"], scalars=scalars)
-    recorder.end_episode(prefix)
-    recorder.close()
-    plot_value_trigger(np.array([f["value"] for f in frames]), np.array([f["score"] for f in frames]),
-                       np.array([f["intervener"] for f in frames]), png, threshold=threshold,
+    rrd = os.path.join(out_dir, "demo.rrd")
+    png, still = os.path.join(out_dir, "value_trigger.png"), os.path.join(out_dir, "demo_view.png")
+    frames = episode_frames(trajectory, cameras)
+    views = EpisodeViews.for_task(rrd, task, application_id="uniintervene_demo", memory=memory, threshold=threshold)
+    views.log_episode(prefix, frames, limits=limits)
+    views.close()
+    score = frames["intervention_score"]
+    plot_value_trigger(frames["value"][:-1], score, frames["intervener"], png, threshold=threshold,
                        title=f"{prefix}: value and intervention score (orange: agentic chunks, red: human)")
-    return rrd, png
+    render_snapshot(rrd, still, episode=prefix)
+    return rrd, png, still
 
 
-def replay_episode(run_dir: str, root: str, image_size: int = 128) -> tuple[list[dict], float]:
+def replay_episode(run_dir: str, root: str, image_size: int = 128):
     """One training-like episode of the run's latest policy, agentic module and simulated human on.
 
-    Returns the frames of :func:`write_episode` and the trigger threshold.
+    Returns ``(trajectory, cameras, threshold, memory, limits)`` for :func:`write_episode`.
     """
     import torch
-    from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
     from ur7e_envs.operator import OperatorConfig
 
-    from uniintervene_trl._keys import GOAL_INDEX_KEY, INTERVENER_KEY
-    from uniintervene_trl.envs import gym_env_of, make_env
-    from uniintervene_trl.trainers import load_actor
+    from uniintervene_trl.envs import make_env
+    from uniintervene_trl.trainers import load_actor, rendered_rollout
     from uniintervene_trl.trainers.methods import agentic_config_for, build_agentic_intervention
-    from uniintervene_trl.transforms.agentic import INTERVENTION_SCORE_KEY, VALUE_KEY
 
     actor, cfg = load_actor(run_dir)
     acfg = agentic_config_for(cfg.method, {**(cfg.agentic or {}), "root": root})
     agentic = build_agentic_intervention(cfg.task, acfg, cfg.obs_mode)
     with open(os.path.join(run_dir, "results.json")) as f:
         next_episode = json.load(f)["episodes"]
-    env = make_env(cfg.task, cfg.obs_mode, image_size=cfg.image_size, operator=OperatorConfig(**cfg.operator),
+    env = make_env(cfg.task, cfg.obs_mode, image_size=image_size, operator=OperatorConfig(**cfg.operator),
                    episode_seeding=(cfg.seed, next_episode), transforms=[agentic], **cfg.env_kwargs)
-    base = gym_env_of(env).unwrapped
-
-    def frame(td, nxt) -> dict:
-        cams = base.render_cameras()
-        images = {k.removeprefix("pixels_"): v for k, v in cams.items()}
-
-        def get(key, default):
-            return float(nxt.get(key).reshape(-1)[0]) if key in nxt.keys(True, True) else default
-
-        return {"images": images, "tcp": np.asarray(base.controller.tcp_pos, dtype=np.float32).copy(),
-                "value": get(VALUE_KEY, float("nan")), "score": get(INTERVENTION_SCORE_KEY, float("nan")),
-                "intervener": int(get(INTERVENER_KEY, 0)), "goal_index": int(get(GOAL_INDEX_KEY, -1)),
-                "progress": get("progress", float("nan"))}
-
-    frames = []
-    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-        td = env.reset()
-        frames.append(frame(td, td))
-        for _ in tqdm(range(10_000), desc="replay episode", leave=False):
-            td = env.step(actor(td))
-            nxt = td.get("next")
-            frames.append(frame(td, nxt))
-            if bool(nxt.get("done").any()):
-                break
-            td = step_mdp(td)
-    env.close()
-    return frames, acfg.threshold
+    torch.manual_seed(cfg.seed)  # the stochastic actor's draws: the same episode on every replay
+    try:
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            td, cameras = rendered_rollout(env, actor)
+        limits = WorkspaceLimits.of_env(env)
+    finally:
+        env.close()
+    return td, cameras, acfg.threshold, agentic.memory, limits
 
 
 def pipeline(args: argparse.Namespace) -> None:
-    task = (args.task or ["PickEggplant"])[0]
-    cmd = [sys.executable, os.path.join(HERE, "run_pipeline.py"), "--task", task, "--seeds", "0",
-           "--root", args.out, "--scale", args.scale, "--methods", "hil_serl", "uniintervene"]
-    print("$", " ".join(cmd[1:]), flush=True)
-    subprocess.run(cmd, check=True)
-    run_dir = os.path.join(args.out, "uniintervene", task, "seed_0")
-    frames, threshold = replay_episode(run_dir, args.out, args.image_size)
-    rrd, png = write_episode(frames, args.out, f"{task}/uniintervene", threshold)
-    who = np.array([f["intervener"] for f in frames[1:]])
+    if args.replay:  # an existing run: replay and record only
+        run_dir, root = args.replay, args.root
+        with open(os.path.join(run_dir, "config.json")) as f:
+            task = json.load(f)["task"]
+    else:
+        task = (args.task or ["PickEggplant"])[0]
+        cmd = [sys.executable, os.path.join(HERE, "run_pipeline.py"), "--task", task, "--seeds", "0",
+               "--root", args.out, "--scale", args.scale, "--methods", "hil_serl", "uniintervene"]
+        print("$", " ".join(cmd[1:]), flush=True)
+        subprocess.run(cmd, check=True)
+        run_dir, root = os.path.join(args.out, "uniintervene", task, "seed_0"), args.out
+    td, cameras, threshold, memory, limits = replay_episode(run_dir, root, args.image_size)
+    rrd, png, still = write_episode(td, cameras, args.out, f"{task}/uniintervene", task=task, threshold=threshold,
+                                    memory=memory, limits=limits)
+    who = td["next", "intervener"].reshape(-1).numpy()
     print(f"\nreplayed one UniIntervene training episode: {len(who)} steps, "
           + ", ".join(f"{INTERVENERS[k]} {int((who == k).sum())}" for k in INTERVENERS)
-          + f", final progress {frames[-1]['progress']:.2f}")
+          + f", final progress {float(td['next', 'progress'][-1]):.2f}")
     print(f"recording: {rrd}  (open with: rerun {rrd})")
     print(f"value / trigger plot: {png}")
+    print(f"still of the rerun view: {still}")
 
 
 def main() -> None:
@@ -201,6 +200,9 @@ def main() -> None:
                    help="pipeline scale (recipes/run_pipeline.py)")
     p.add_argument("--image-size", type=int, default=128)
     p.add_argument("--out", default="outputs/demo")
+    p.add_argument("--replay", default=None, metavar="RUN_DIR",
+                   help="skip the pipeline: replay and record one training episode of this agentic run")
+    p.add_argument("--root", default="runs", help="with --replay: the artifact root of its agentic components")
     args = p.parse_args()
     if args.experts or args.seeds is not None:
         experts(args)

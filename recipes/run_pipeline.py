@@ -41,6 +41,8 @@ of the plumbing only). Run records go to ``--results`` (default ``{root}/runs.js
 recovery records to ``{root}/recovery*.json``, never to ``docs/results`` unless asked. At the
 end the SR / IR table of the methods run is printed (from the runs' ``results.json``); the
 stage wall-clocks and CPU times (of the recipe processes) go to ``{root}/pipeline_times.json``.
+``--rerun DIR`` passes ``--rerun DIR/<method>_<task>_seed_<s>.rrd`` to every HIL run it trains
+(rerun views of every ``--rerun-every``-th training episode, ``recipes/train_hil.py``).
 """
 
 from __future__ import annotations
@@ -180,6 +182,9 @@ class Pipeline:
                "--demos", os.path.join(self.root, "demos"), "--out", self.root, "--results", self.results, *extra]
         if method != "hil_serl" and os.path.normpath(self.root) != "runs":
             cmd += ["--agentic", json.dumps({"root": self.root})]
+        if self.args.rerun:
+            cmd += ["--rerun", os.path.join(self.args.rerun, f"{method}_{task}_seed_{seed}.rrd"),
+                    "--rerun-every", str(self.args.rerun_every)]
         self.run(stage, label, cmd + (["--resume"] if resume else []))
 
     # -- stages ----------------------------------------------------------------------------
@@ -340,11 +345,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"redo these stages even if their artifacts exist ({', '.join(STAGES)}, all)")
     p.add_argument("--results", default=None, help="run records file (default {root}/runs.json)")
     p.add_argument("--verbose", action="store_true", help="show the recipes' own output")
+    p.add_argument("--rerun", default=None, metavar="DIR",
+                   help="rerun recordings of the HIL runs' training episodes: DIR/<method>_<task>_seed_<s>.rrd")
+    p.add_argument("--rerun-every", type=int, default=25, help="with --rerun: episodes between recorded ones")
     return p
 
 
 def main(argv: list[str] | None = None) -> None:
-    args = build_parser().parse_args(argv)
+    p = build_parser()
+    args = p.parse_args(argv)
+    if args.rerun_every < 1:
+        p.error("--rerun-every must be >= 1")
     if "hil_serl" not in args.methods:
         args.methods = ["hil_serl", *args.methods]  # its logs are prior rollouts of the offline stages
     Pipeline(args).main()

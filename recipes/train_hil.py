@@ -20,6 +20,11 @@ one place defaults are defined; ``--help`` shows them). ``--num-workers N`` coll
 TorchRL ``MultiSyncCollector`` over N env processes (``--worker-frames`` steps each per round,
 then the learner steps and a weight sync); the default, 1, collects in this process and is
 exactly resumable.
+
+``--rerun PATH`` writes every ``--rerun-every``-th training episode to a rerun recording (the
+TCP path and limits, the value / ``s_int`` / ``R_hat`` / risk of agentic methods, who acted,
+privileged progress, retrieved goals and executed chunks; cameras where the observation mode
+has pixels) and its blueprint (``PATH`` with ``.rbl``).
 """
 
 from __future__ import annotations
@@ -95,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help='OperatorConfig overrides as JSON (HILConfig.operator), e.g. \'{"patience": 10}\'')
     p.add_argument("--agentic", default=None,
                    help='AgenticConfig overrides as JSON (HILConfig.agentic; agentic methods), e.g. \'{"root": "outputs/demo"}\'')
+    p.add_argument("--rerun", default=None, metavar="PATH",
+                   help="write every --rerun-every-th training episode of every run to this rerun recording")
+    p.add_argument("--rerun-every", type=int, default=25, help="episodes between recorded ones (default 25)")
     p.add_argument("--results", default=DEFAULT_RESULTS,
                    help="JSON list each finished run appends its record to ('' for none; default %(default)s)")
     for flag, cls, name, typ, choices, text in CONFIG_FLAGS:
@@ -131,6 +139,21 @@ def config_overrides(p: argparse.ArgumentParser, args: argparse.Namespace) -> tu
     return kwargs[HILConfig], kwargs[SACConfig]
 
 
+def _training_views(args: argparse.Namespace, env_kwargs: dict, hil_kw: dict):
+    """One recording for every run of this command (limits of the first task; goals of its memory)."""
+    from uniintervene_trl.viz import EpisodeViews
+
+    memory = threshold = None
+    if args.method in AGENTIC_METHODS:
+        from uniintervene_trl.trainers.methods import build_agentic_intervention
+
+        acfg = agentic_config_for(args.method, hil_kw.get("agentic"))
+        agentic = build_agentic_intervention(args.task[0], acfg, hil_kw.get("obs_mode", "state"))
+        memory, threshold = agentic.memory, acfg.threshold
+    return EpisodeViews.for_task(args.rerun, args.task[0], env_kwargs=env_kwargs, application_id="uniintervene_train",
+                                 memory=memory, threshold=threshold)
+
+
 def main() -> None:
     p = build_parser()
     args = p.parse_args()
@@ -157,23 +180,36 @@ def main() -> None:
     except (TypeError, ValueError) as e:
         p.error(str(e))
     defaults = HILConfig().to_dict()
-    for task in args.task:
-        for seed in args.seeds:
-            demo = os.path.join(args.demos, task) if args.demos else None
-            cfg = HILConfig(task=task, method=args.method, seed=seed, demo_path=demo, sac=SACConfig(**sac_kw),
-                            env_kwargs=dict(env_kwargs), **hil_kw)
-            run_dir = os.path.join(args.out, args.method, task, f"seed_{seed}")
-            commit, start = git_commit(), time.perf_counter()
-            summary = HILTrainer(cfg, run_dir, resume=args.resume).train()
-            wall = time.perf_counter() - start
-            print(f"{task} seed {seed}: SR {summary['final_eval']['success_rate']:.0%}  IR {summary['ir']:.1%}  "
-                  f"IR by thirds {[round(x, 3) for x in summary['ir_thirds']]}  ({wall / 60:.1f} min)")
-            if args.results:
-                extra = {"resumed": True} if args.resume else {}
-                record = run_record(summary, config=cfg.to_dict(), default_config=defaults, wall_clock_s=wall,
-                                    commit=commit, run_dir=run_dir, **extra)
-                n = append_run(args.results, record)
-                print(f"appended run {n} to {args.results}")
+    if args.rerun_every < 1:
+        p.error("--rerun-every must be >= 1")
+    if args.rerun and len(args.task) > 1:
+        p.error("--rerun records the runs of one task (its limits and memory); give one --task")
+    views = _training_views(args, env_kwargs, hil_kw) if args.rerun else None
+    try:
+        for task in args.task:
+            for seed in args.seeds:
+                demo = os.path.join(args.demos, task) if args.demos else None
+                cfg = HILConfig(task=task, method=args.method, seed=seed, demo_path=demo, sac=SACConfig(**sac_kw),
+                                env_kwargs=dict(env_kwargs), **hil_kw)
+                run_dir = os.path.join(args.out, args.method, task, f"seed_{seed}")
+                commit, start = git_commit(), time.perf_counter()
+                trainer = HILTrainer(cfg, run_dir, resume=args.resume)
+                if views is not None:
+                    views.record_training(trainer, args.rerun_every)
+                summary = trainer.train()
+                wall = time.perf_counter() - start
+                print(f"{task} seed {seed}: SR {summary['final_eval']['success_rate']:.0%}  IR {summary['ir']:.1%}  "
+                      f"IR by thirds {[round(x, 3) for x in summary['ir_thirds']]}  ({wall / 60:.1f} min)")
+                if args.results:
+                    extra = {"resumed": True} if args.resume else {}
+                    record = run_record(summary, config=cfg.to_dict(), default_config=defaults, wall_clock_s=wall,
+                                        commit=commit, run_dir=run_dir, **extra)
+                    n = append_run(args.results, record)
+                    print(f"appended run {n} to {args.results}")
+    finally:
+        if views is not None:
+            views.close()
+            print(f"recording: {args.rerun}  (open with: rerun {args.rerun})")
 
 
 if __name__ == "__main__":

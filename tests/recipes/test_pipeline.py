@@ -27,7 +27,8 @@ def _run(*args, cwd, check=True):
 def pipeline(tmp_path_factory):
     work = str(tmp_path_factory.mktemp("pipeline"))
     root = os.path.join(work, "root")
-    out = _run("run_pipeline.py", "--task", TASK, "--seeds", "0", "--root", root, "--scale", "tiny", cwd=work)
+    out = _run("run_pipeline.py", "--task", TASK, "--seeds", "0", "--root", root, "--scale", "tiny",
+               "--rerun", os.path.join(work, "views"), "--rerun-every", "1", cwd=work)
     return work, root, out.stdout
 
 
@@ -66,6 +67,35 @@ def test_pipeline_writes_every_artifact(pipeline):
     assert not _lines(stdout, "skip ") or all("fa_rl" in ln for ln in _lines(stdout, "skip "))
 
 
+def test_pipeline_rerun_views_of_the_online_run(pipeline):
+    from uniintervene_trl.viz import read_recording, recording_entities
+
+    work, root, _ = pipeline
+    assert sorted(os.listdir(os.path.join(work, "views"))) == [
+        f"{m}_{TASK}_seed_0.{ext}" for m in ("hil_serl", "uniintervene") for ext in ("rbl", "rrd")]
+    path = os.path.join(work, "views", f"uniintervene_{TASK}_seed_0.rrd")
+    data = read_recording(path)
+    with open(os.path.join(root, "uniintervene", TASK, "seed_0", "episodes", "index.jsonl")) as f:
+        index = [json.loads(line) for line in f if line.strip()]
+    prefix = f"/{TASK}/uniintervene/seed_0"
+    episodes = sorted({e.split("/")[4] for e in recording_entities(path) if e.startswith(prefix)})
+    assert episodes == sorted(f"episode_{i}" for i in range(len(index)))  # --rerun-every 1: all of them
+    # per episode: the TCP path (one point per state), the critic's series, who acted; the chunks and goals
+    ep = f"{prefix}/episode_0"
+    for entity in ("world/tcp", "critic/value"):  # one row per state o_0 .. o_T (the static style rows aside)
+        assert len([s for s in data[f"{ep}/{entity}"]["step"] if s is not None]) == index[0]["length"] + 1
+    assert {f"{ep}/world/workspace", f"{ep}/world/tcp_path", f"{ep}/critic/intervention_score",
+            f"{ep}/critic/r_hat", f"{ep}/critic/risk", f"{ep}/intervener", f"{ep}/privileged/progress"} <= set(data)
+    chunks = sum(len([s for s in data.get(f"{prefix}/{e}/recovery/chunk", {}).get("step", []) if s is not None])
+                 for e in episodes)
+    assert chunks > 0
+    fired = [e for e in episodes if f"{prefix}/{e}/recovery/goal/info" in data]
+    assert fired and any("memory entry" in (t or [""])[0] for e in fired
+                         for t in data[f"{prefix}/{e}/recovery/goal/info"]["TextDocument:text"] if t)
+    who = {s[0] for e in episodes for s in data[f"{prefix}/{e}/intervener"].get("StateChange:state", []) if s}
+    assert "agentic" in who and who <= {"policy", "agentic", "human"}
+
+
 def test_pipeline_resumes_and_forces(pipeline):
     work, root, _ = pipeline
     args = ("run_pipeline.py", "--task", TASK, "--seeds", "0", "--root", root, "--scale", "tiny")
@@ -102,13 +132,29 @@ def test_demo_help_and_writers(tmp_path):
         import demo
     finally:
         sys.path.pop(0)
-    who = [0] * 6 + [1] * 8 + [2] * 4 + [0] * 2
-    frames = [{"images": {"scene": np.full((16, 16, 3), i, np.uint8), "wrist": np.zeros((16, 16, 3), np.uint8)},
-               "tcp": np.array([0.1 * i, 0.0, 0.3]), "value": i / 20, "score": 0.7 if w == 1 else float("nan"),
-               "intervener": w, "goal_index": 3 if w == 1 else -1, "progress": i / 20} for i, w in enumerate(who)]
-    rrd, png = demo.write_episode(frames, str(tmp_path / "demo"), f"{TASK}/uniintervene")
-    assert os.path.getsize(rrd) > 1000
+    import torch
+    from tensordict import TensorDict
+
+    from uniintervene_trl.viz import recording_entities
+
+    who = torch.tensor([0] * 6 + [1] * 8 + [2] * 4 + [0] * 2)[:, None]
+    T = who.shape[0]
+    fired = torch.zeros(T, 1, dtype=torch.bool)
+    fired[6] = True
+    obs = torch.rand(T + 1, 46)
+    td = TensorDict({"observation": obs[:-1], "action": torch.zeros(T, 7), "value": torch.rand(T, 1),
+                     "next": TensorDict({"observation": obs[1:], "value": torch.rand(T, 1), "intervener": who,
+                                         "intervention_score": torch.where(who == 1, float("nan"), 0.3),
+                                         "agentic_fired": fired, "progress": torch.linspace(0, 1, T)[:, None]},
+                                        [T])}, [T])
+    cameras = {"scene": np.full((T + 1, 16, 16, 3), 90, np.uint8), "wrist": np.zeros((T + 1, 16, 16, 3), np.uint8)}
+    rrd, png, still = demo.write_episode(td, cameras, str(tmp_path / "demo"), f"{TASK}/uniintervene", task=TASK)
+    assert sorted(os.listdir(tmp_path / "demo")) == ["demo.rbl", "demo.rrd", "demo_view.png", "value_trigger.png"]
+    ents = recording_entities(rrd)
+    assert {f"/{TASK}/uniintervene/{e}" for e in ("cameras/scene", "world/workspace", "world/chunk", "intervener",
+                                                  "critic/intervention_score")} <= set(ents)
     from PIL import Image
 
-    with Image.open(png) as im:
-        assert im.size[0] > 300 and im.size[1] > 100
+    for path in (png, still):
+        with Image.open(path) as im:
+            assert im.size[0] > 300 and im.size[1] > 100

@@ -122,6 +122,18 @@ def test_demos_bc_hil_evaluate_table(workdir):
     ev = json.loads(out.strip().splitlines()[-1])
     assert ev["episodes"] == 2 and ev["success_rate"] in (0.0, 0.5, 1.0) and 0 < ev["mean_length"] <= 100
     assert {"success_rate", "mean_length", "episodes"} <= set(ev)
+    # --rerun: the first episode's views, cameras rendered from the simulator in the state obs mode
+    from uniintervene_trl.viz import recording_entities
+
+    out = _run("evaluate.py", run, "--episodes", "2", "--rerun", "runs/eval.rrd", "--rerun-episodes", "1",
+               cwd=workdir)
+    assert json.loads(out.strip().splitlines()[-2]) == ev  # recording changes nothing evaluated
+    assert "recording: runs/eval.rrd" in out and os.path.isfile(os.path.join(workdir, "runs", "eval.rbl"))
+    ents = recording_entities(os.path.join(workdir, "runs", "eval.rrd"))
+    ep = f"/{task}/hil_serl/episode_0"
+    assert {f"{ep}/cameras/scene", f"{ep}/cameras/wrist", f"{ep}/world/tcp_path", f"{ep}/world/workspace",
+            f"{ep}/intervener", f"{ep}/privileged/progress"} <= set(ents)
+    assert not any(e.startswith(f"/{task}/hil_serl/episode_1") for e in ents)
     diag = json.loads(_run("diagnose_run.py", run, "--demos", "runs/demos", cwd=workdir).strip().splitlines()[-1])
     assert 0.0 <= diag["ranking"] <= 1.0 and diag["task"] == task
     assert 0.0 < diag["return_start"] <= 1.0  # the 3 demos succeed: gamma^(T-1)
@@ -198,6 +210,13 @@ def test_train_hil_rejects_bad_operator_overrides(workdir):
                              capture_output=True, text=True, timeout=300)
         assert out.returncode == 2 and message in out.stderr, out.stderr
     assert not os.path.exists(os.path.join(workdir, "runs_bad")) and not os.path.exists(os.path.join(workdir, "bad.json"))
+
+
+def test_train_hil_rerun_needs_one_task(workdir):
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "train_hil.py"), "--task", "RAMInsertion",
+                          "PickEggplant", "--rerun", "x.rrd", "--results", ""], cwd=workdir,
+                         env=dict(os.environ, MUJOCO_GL="egl"), capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0 and "give one --task" in out.stderr and not os.path.exists(os.path.join(workdir, "x.rrd"))
 
 
 def test_train_hil_with_two_collector_workers(workdir):

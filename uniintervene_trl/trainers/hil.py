@@ -159,6 +159,9 @@ class HILTrainer:
         self._partial: list[list[TensorDictBase]] = []  # per worker: steps of its episode in flight
         self._worker_episode: list[int] = []  # per worker: index of its episode in flight
         self._ready: list[TensorDictBase] = []  # stored episodes collect_episode has not returned yet
+        #: called as ``hook(episode, row)`` on every stored episode: the tagged ``[T]`` episode with all
+        #: its collected keys (the agentic transform's value / scores too) and its history row
+        self.episode_hooks: list[Callable[[TensorDictBase, dict], None]] = []
         # restored once the collector exists: nothing drawn while building it may shift the streams
         self._pending_rng = state["rng"] if state is not None else None
 
@@ -260,6 +263,8 @@ class HILTrainer:
                "length": n, "human_steps": human, "agent_steps": agent, "agentic_chunks": chunks["chunks"],
                "agentic_recovered": chunks["recovered"], "running_ir": self.human_steps / max(self.env_steps, 1)}
         self.history.append(row)
+        for hook in self.episode_hooks:
+            hook(batch, row)
         if self.config.log_every_episode:
             self.logger.log_metrics({f"train/{k}": v for k, v in row.items() if k != "episode"}, step=self.env_steps)
         self.episodes += 1
