@@ -19,6 +19,14 @@ the proxy value). Then:
    closed-loop (``expert``, privileged);
 4. the task's record in ``docs/results/recovery.json`` gets the tokenizer, policy and rate
    fields (``recipes/make_table.py --recovery`` renders them).
+
+``--encoder NAME --encoder-kwargs JSON`` put a registry encoder
+(:func:`~uniintervene_trl.modules.backbones.make_obs_encoder`) in front of both policies'
+context MLP (``RecoveryPolicyConfig.encoder``; default ``default``: today's policy). The
+memory's segments and the recovery trials are state vectors, so this recipe takes the state
+encoder ``mlp`` only; the camera encoders (``cnn``, ``qwen3_vl``, ``siglip_gemma``) need the
+cameras of ``o_t`` and of the goal, which a state-mode memory does not store (see
+``docs/backbones.md``).
 """
 
 from __future__ import annotations
@@ -92,7 +100,20 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--results", default=DEFAULT_RECOVERY_RESULTS, help="recovery results file ('' to skip)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--encoder", default="default", choices=["default", "mlp", "cnn", "qwen3_vl", "siglip_gemma"],
+                   help="observation encoder shared by o_t and o_g before the context MLP (state memories: "
+                        "default or mlp)")
+    p.add_argument("--encoder-kwargs", default=None, type=json.loads,
+                   help='JSON arguments of the encoder, e.g. \'{"out_features": 128}\' (weights paths: local folders)')
     args = p.parse_args()
+    if args.encoder_kwargs is not None and not isinstance(args.encoder_kwargs, dict):
+        p.error("--encoder-kwargs must be a JSON object")
+    if args.encoder_kwargs is not None and args.encoder == "default":
+        p.error("--encoder-kwargs needs --encoder (mlp)")
+    if args.encoder not in ("default", "mlp"):
+        p.error(f"--encoder {args.encoder} reads cameras, but the recovery memory's segments and the sim trials are "
+                "state vectors (no o_t / goal images): use --encoder mlp, or build the policy in code with "
+                "RecoveryPolicyConfig(encoder=..., obs_mode='pixels') on data that holds the cameras")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -136,7 +157,7 @@ def main() -> None:
         cfg = RecoveryPolicyConfig(obs_dim=obs_dim, goal_obs_dim=obs_dim if goal else 0,
                                    goal_state_dim=seg_train["recovery_goal", "state"].shape[-1] if goal else 0,
                                    instruction_dim=INSTRUCTION_DIM, vocab_size=vocab, max_len=args.max_len, goal=goal,
-                                   dropout=args.dropout)
+                                   dropout=args.dropout, encoder=args.encoder, encoder_kwargs=args.encoder_kwargs)
         policy, history = train_recovery_policy(seg_train, seg_val if seg_val.shape[0] else None, cfg,
                                                 epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                                                 seed=args.seed)

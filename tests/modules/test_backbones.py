@@ -235,3 +235,81 @@ def test_no_transformers_at_import():
             "print(sorted(m for m in ('transformers', 'peft') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, check=True)
     assert out.stdout.strip() == "[]"
+
+
+# ------------------------------------------------------------------------------ recovery head, future target
+@pytest.mark.parametrize("name", ["qwen3_vl", "siglip_gemma"])
+def test_recovery_policy_training_step(name, tmp_path):
+    """The recovery head takes the encoder by config: one teacher-forced step (Eq. 8) on a tiny
+    backbone that encodes o_t and the goal image o_g (one shared encoder); only LoRA, the
+    projection, the context MLP, the decoder and the head train."""
+    from tensordict import TensorDict
+
+    from uniintervene_trl.modules.recovery_policy import RecoveryPolicy, RecoveryPolicyConfig
+    from uniintervene_trl.modules.recovery_tokens import pad_token_sequences
+    from uniintervene_trl.objectives.recovery import RecoveryLoss
+
+    torch.manual_seed(0)
+    cfg = RecoveryPolicyConfig(obs_dim=STATE, goal_obs_dim=STATE, goal_state_dim=3, vocab_size=10, max_len=4,
+                               width=16, heads=2, ff_dim=32, context_hidden=(16,), encoder=name,
+                               obs_mode="pixels", encoder_kwargs=_tiny_kwargs(name))
+    pi = RecoveryPolicy(cfg)
+    prefixes = tuple("obs_encoder." + p.removeprefix("encoder.backbone.") for p in _backbone_prefix(name))
+    trainable = {n for n, p in pi.named_parameters() if p.requires_grad}
+    in_backbone = {n for n in trainable if n.startswith(prefixes)}
+    assert in_backbone and all("lora_" in n for n in in_backbone)
+    assert {"head.weight", "obs_encoder.proj.weight"} <= trainable
+    scene, wrist, state = _batch()
+    goal_scene, goal_wrist, goal_obs = _batch()
+    tokens, _ = pad_token_sequences([[1, 2], [3]], vocab_size=10, max_len=4)
+    td = TensorDict({"pixels_scene": scene, "pixels_wrist": wrist, "observation": state,
+                     "recovery_goal": {"pixels_scene": goal_scene, "pixels_wrist": goal_wrist,
+                                       "observation": goal_obs, "state": torch.randn(2, 3)},
+                     "recovery_tokens": tokens}, [2])
+    frozen_before = {n: p.detach().clone() for n, p in pi.named_parameters() if not p.requires_grad}
+    lora_before = {n: p.detach().clone() for n, p in pi.named_parameters() if "lora_B" in n}
+    opt = torch.optim.Adam([p for p in pi.parameters() if p.requires_grad], lr=1e-2)
+    loss = RecoveryLoss(pi)(td)["loss_recovery"]
+    loss.backward()
+    assert all(p.grad is None for p in pi.parameters() if not p.requires_grad)
+    opt.step()
+    assert all(torch.equal(p, frozen_before[n]) for n, p in pi.named_parameters() if not p.requires_grad)
+    assert any(not torch.equal(p, lora_before[n]) for n, p in pi.named_parameters() if "lora_B" in n)
+    assert pi.generate(*pi.read_inputs(td)).shape == (2, 4)
+    with pytest.raises(KeyError, match="encodes the goal image"):
+        pi.read_inputs(td.exclude(("recovery_goal", "pixels_scene")))
+
+
+def test_recovery_config_roundtrip_qwen3_vl():
+    """The encoder settings (a tiny transformers config as a dict) survive to_dict / from dict."""
+    from uniintervene_trl.modules.recovery_policy import RecoveryPolicyConfig
+
+    cfg = RecoveryPolicyConfig(obs_dim=STATE, goal=False, encoder="qwen3_vl", obs_mode="pixels",
+                               encoder_kwargs=_tiny_kwargs("qwen3_vl"))
+    d = cfg.to_dict()
+    assert d["encoder"] == "qwen3_vl" and isinstance(d["encoder_kwargs"]["config"], dict)
+    assert RecoveryPolicyConfig(**d) == cfg
+
+
+def test_vjepa2_target_in_prepare_intervention_data():
+    """make_target_encoder("vjepa2") as the future target of prepare_intervention_data: it reads
+    the cameras of o_{t+1} (its in_keys), the value reads the state; target_latent is
+    num_cameras * hidden wide, which is the InterventionConfig.latent_dim to use."""
+    from uniintervene_trl.data import prepare_intervention_data
+    from uniintervene_trl.data.rollouts import _toy_episodes
+
+    tgt = make_target_encoder("vjepa2", config=tiny_vjepa2_config(hidden=32, crop_size=RES))
+    assert tgt.in_keys == ["pixels_scene", "pixels_wrist"] and tgt.out_features == 64
+    eps, _ = _toy_episodes([5, 4], [True, False])
+    g = torch.Generator().manual_seed(0)
+    for ep in eps:
+        T = ep.shape[0]
+        for k in ("pixels_scene", "pixels_wrist"):
+            ep[k] = torch.rand(T, 3, RES, RES, generator=g)
+            ep["next", k] = torch.rand(T, 3, RES, RES, generator=g)
+    td = prepare_intervention_data(eps, lambda o: o[:, :1] / 5, tgt)
+    assert td["target_latent"].shape == (9, tgt.out_features)
+    assert torch.allclose(td["target_latent"][:5], tgt(eps[0]["next", "pixels_scene"], eps[0]["next", "pixels_wrist"]),
+                          atol=1e-5)
+    with pytest.raises(KeyError, match="lack"):
+        prepare_intervention_data(_toy_episodes([3], [True])[0], lambda o: o[:, :1], tgt)

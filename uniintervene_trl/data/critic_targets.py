@@ -99,6 +99,12 @@ def _value_fn(value_net: nn.Module | Callable[..., torch.Tensor],
     return fn
 
 
+def _next_obs(ep: TensorDictBase, keys: Sequence[NestedKey]) -> list[torch.Tensor]:
+    """``o_{t+1}`` under ``"next"`` for each key (a key missing there is taken from the current step)."""
+    nxt = [ep.get(("next", k) if isinstance(k, str) else ("next", *k), None) for k in keys]
+    return [n if n is not None else ep.get(k) for n, k in zip(nxt, keys)]
+
+
 def _batched(fn: Callable[..., torch.Tensor], inputs: Sequence[torch.Tensor], batch_size: int) -> torch.Tensor:
     n = inputs[0].shape[0]
     return torch.cat([fn(*(x[i:i + batch_size].float() for x in inputs)) for i in range(0, n, batch_size)], 0)
@@ -131,7 +137,10 @@ def prepare_intervention_data(
             over ``obs_keys``), such a TensorDict module itself (its first output is ``V``), or
             any callable ``(*obs) -> [N, 1]``.
         target_encoder: the frozen future target encoder ``(*obs) -> [N, D]``; default
-            the proxy value's ``encoder``.
+            the proxy value's ``encoder``. One with an ``in_keys`` attribute (the registry's,
+            :func:`~uniintervene_trl.modules.backbones.make_target_encoder`: e.g. ``"vjepa2"``
+            reads the cameras only) reads those keys of ``o_{t+1}``; any other reads
+            ``obs_keys``.
         obs_keys: the observation keys both frozen networks read, in order (e.g.
             :func:`~uniintervene_trl.modules.value.value_in_keys`); the next observation is
             read under ``"next"`` (a key missing there, like an instruction embedding, is
@@ -155,6 +164,7 @@ def prepare_intervention_data(
         if not hasattr(inner, "encoder"):
             raise ValueError("target_encoder is required when value_net has no .encoder")
         target_encoder = inner.encoder
+    target_keys = list(getattr(target_encoder, "in_keys", None) or obs_keys)
     was_training = [m.training for m in (value_net, target_encoder) if isinstance(m, nn.Module)]
     for m in (value_net, target_encoder):
         if isinstance(m, nn.Module):
@@ -164,14 +174,18 @@ def prepare_intervention_data(
         for ep in episodes:
             T = int(ep.shape[0])
             obs = [ep.get(k) for k in obs_keys]
-            nxt = [ep.get(("next", k) if isinstance(k, str) else ("next", *k), None) for k in obs_keys]
-            nxt = [n if n is not None else o for n, o in zip(nxt, obs)]
+            nxt = _next_obs(ep, obs_keys)
+            missing = [k for k in target_keys if k not in ep.keys(True)]
+            if missing:
+                raise KeyError(f"the target encoder reads {target_keys}; the episodes lack {missing} "
+                               "(a camera target such as 'vjepa2' needs pixel rollouts)")
+            target_nxt = nxt if target_keys == list(obs_keys) else _next_obs(ep, target_keys)
             v = _batched(value_fn, obs, cfg.batch_size).reshape(T, 1)
             td = TensorDict({k: ep.get(k) for k in obs_keys}, [T])
             td.set("action", ep.get(cfg.action_key).float())
             td.set(INTERVENTION_TARGET_KEYS["value"], v)
             td.set(INTERVENTION_TARGET_KEYS["q"], _batched(value_fn, nxt, cfg.batch_size).reshape(T, 1))
-            td.set(INTERVENTION_TARGET_KEYS["latent"], _batched(target_encoder, nxt, cfg.batch_size).reshape(T, -1))
+            td.set(INTERVENTION_TARGET_KEYS["latent"], _batched(target_encoder, target_nxt, cfg.batch_size).reshape(T, -1))
             td.set("value", v)
             add_trigger_targets(td, "value", K=cfg.history_len, eps=cfg.eps, gamma_r=cfg.gamma_r, mining=cfg.mining)
             del td["value"]
