@@ -48,6 +48,7 @@ from uniintervene_trl.viz import (  # noqa: E402
     EpisodeViews,
     WorkspaceLimits,
     episode_frames,
+    goal_images_of,
     plot_value_trigger,
 )
 from uniintervene_trl.viz.snapshot import render_snapshot  # noqa: E402
@@ -106,7 +107,7 @@ def experts(args: argparse.Namespace) -> None:
 
 # ------------------------------------------------------------------ the pipeline demo (default)
 def write_episode(trajectory, cameras: dict, out_dir: str, prefix: str, *, task: str, threshold: float = 0.5,
-                  memory=None, limits: WorkspaceLimits | None = None) -> tuple[str, str, str]:
+                  memory=None, limits: WorkspaceLimits | None = None, goal_images=None) -> tuple[str, str, str]:
     """Write one agentic episode: ``demo.rrd`` (+ ``demo.rbl``), ``value_trigger.png`` and ``demo_view.png``.
 
     Args:
@@ -118,6 +119,7 @@ def write_episode(trajectory, cameras: dict, out_dir: str, prefix: str, *, task:
         threshold: ``tau_int``.
         memory: the recovery memory the goal indices refer to.
         limits: the episode's workspace / pose limits (default: the task's, from a probe env).
+        goal_images: renders the retrieved goals (``uniintervene_trl.viz.GoalImages``).
 
     Returns:
         ``(rrd path, value / trigger png, still of the rerun view png)``.
@@ -126,7 +128,8 @@ def write_episode(trajectory, cameras: dict, out_dir: str, prefix: str, *, task:
     rrd = os.path.join(out_dir, "demo.rrd")
     png, still = os.path.join(out_dir, "value_trigger.png"), os.path.join(out_dir, "demo_view.png")
     frames = episode_frames(trajectory, cameras)
-    views = EpisodeViews.for_task(rrd, task, application_id="uniintervene_demo", memory=memory, threshold=threshold)
+    views = EpisodeViews.for_task(rrd, task, application_id="uniintervene_demo", memory=memory,
+                                  goal_images=goal_images, threshold=threshold)
     views.log_episode(prefix, frames, limits=limits)
     views.close()
     score = frames["intervention_score"]
@@ -139,7 +142,7 @@ def write_episode(trajectory, cameras: dict, out_dir: str, prefix: str, *, task:
 def replay_episode(run_dir: str, root: str, image_size: int = 128):
     """One training-like episode of the run's latest policy, agentic module and simulated human on.
 
-    Returns ``(trajectory, cameras, threshold, memory, limits)`` for :func:`write_episode`.
+    Returns ``(trajectory, cameras, threshold, memory, limits, memory folder)`` for :func:`write_episode`.
     """
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -163,7 +166,7 @@ def replay_episode(run_dir: str, root: str, image_size: int = 128):
         limits = WorkspaceLimits.of_env(env)
     finally:
         env.close()
-    return td, cameras, acfg.threshold, agentic.memory, limits
+    return td, cameras, acfg.threshold, agentic.memory, limits, acfg.path("memory", cfg.task)
 
 
 def pipeline(args: argparse.Namespace) -> None:
@@ -178,9 +181,9 @@ def pipeline(args: argparse.Namespace) -> None:
         print("$", " ".join(cmd[1:]), flush=True)
         subprocess.run(cmd, check=True)
         run_dir, root = os.path.join(args.out, "uniintervene", task, "seed_0"), args.out
-    td, cameras, threshold, memory, limits = replay_episode(run_dir, root, args.image_size)
+    td, cameras, threshold, memory, limits, memory_dir = replay_episode(run_dir, root, args.image_size)
     rrd, png, still = write_episode(td, cameras, args.out, f"{task}/uniintervene", task=task, threshold=threshold,
-                                    memory=memory, limits=limits)
+                                    memory=memory, limits=limits, goal_images=goal_images_of(memory_dir, memory))
     who = td["next", "intervener"].reshape(-1).numpy()
     print(f"\nreplayed one UniIntervene training episode: {len(who)} steps, "
           + ", ".join(f"{INTERVENERS[k]} {int((who == k).sum())}" for k in INTERVENERS)

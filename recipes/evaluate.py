@@ -96,6 +96,11 @@ def _evaluate_agentic(p, args, actor, cfg, views) -> None:
         agentic = agentic_config_for(args.agentic, {**overrides, "threshold": tau})
         transform = build_agentic_intervention(cfg.task, agentic, cfg.obs_mode)
         if views is not None:
+            from uniintervene_trl.viz import goal_images_of
+
+            if views.memory is not transform.memory:
+                views.goal_images = goal_images_of(agentic.path("memory", cfg.task), transform.memory,
+                                                   env_kwargs=cfg.env_kwargs)
             views.memory, views.threshold = transform.memory, tau
         res = evaluate_policy(actor, cfg.task, cfg.obs_mode, args.episodes, image_size=cfg.image_size,
                               env_kwargs=cfg.env_kwargs, transforms=[transform],

@@ -287,6 +287,12 @@ class RolloutDataset:
         self._check(split)
         return [i for i, m in enumerate(self.metas) if m["split"] == split]
 
+    def episode(self, episode_id: int) -> TensorDictBase:
+        """One episode by its index into :attr:`metas` (``[T]``, memory-mapped leaves, annotated keys)."""
+        if not 0 <= int(episode_id) < len(self._episodes):
+            raise IndexError(f"episode {episode_id} is not in this dataset of {len(self._episodes)} episodes")
+        return self._episodes[int(episode_id)]
+
     def episodes(self, split: SplitName) -> list[TensorDictBase]:
         """The episodes of a split (``[T]`` each, memory-mapped leaves, annotated keys)."""
         return [self._episodes[i] for i in self.episode_ids(split)]

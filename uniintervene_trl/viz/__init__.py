@@ -27,6 +27,7 @@ from .figures import (
     plot_value_overlays,
     plot_value_trigger,
 )
+from .goal_images import GoalImages, goal_images_of
 from .recording import (
     INTERVENER_STYLE,
     EpisodeRecorder,
@@ -42,8 +43,10 @@ __all__ = [
     "INTERVENER_STYLE",
     "EpisodeRecorder",
     "EpisodeViews",
+    "GoalImages",
     "WorkspaceLimits",
     "episode_frames",
+    "goal_images_of",
     "export_learning_curves",
     "export_memory_map",
     "export_trigger_cases",

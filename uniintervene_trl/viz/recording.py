@@ -257,10 +257,10 @@ class EpisodeViews(EpisodeRecorder):
     * ``intervener``: a state timeline (policy / agentic / human in three colours);
     * ``privileged/progress``: the simulator's task progress (never an input of any model);
     * ``recovery/``: when a chunk starts, ``goal/observation`` (the goal's state vector, a bar
-      chart), ``goal/image`` (when the memory holds images), ``goal/info`` (memory index, goal
-      value) and ``chunk`` (the ``H x A`` actions the chunk executed, a tensor); cleared when the
-      chunk ends. The memory's goals are state vectors in the state observation mode: the goal
-      image exists only for a memory built from pixel observations.
+      chart), ``goal/image`` (the goal's scene camera: from a memory built from pixel
+      observations, or rendered by ``goal_images`` for a state-mode memory), ``goal/info``
+      (memory index, goal value, source episode and step) and ``chunk`` (the ``H x A`` actions
+      the chunk executed, a tensor); cleared when the chunk ends.
 
     :meth:`close` sends a blueprint laying the views out (one tab per episode) into the
     recording and saves it beside it (``<path>.rbl``).
@@ -270,6 +270,8 @@ class EpisodeViews(EpisodeRecorder):
         application_id: rerun application id.
         limits: the task's :class:`WorkspaceLimits` (``None``: no boxes).
         memory: the :class:`~uniintervene_trl.recovery.RecoveryMemory` the goal indices refer to.
+        goal_images: renders a goal's cameras from its memory index
+            (:class:`~uniintervene_trl.viz.GoalImages`), for memories without images.
         threshold: ``tau_int`` drawn on the critic plot (``None``: none).
         jpeg_quality: JPEG quality of the camera streams (``None``: raw).
         max_tabs: episodes that get a blueprint tab (all are recorded).
@@ -292,12 +294,13 @@ class EpisodeViews(EpisodeRecorder):
     """
 
     def __init__(self, path: str, application_id: str = "uniintervene_trl", *, limits: WorkspaceLimits | None = None,
-                 memory: Any = None, threshold: float | None = 0.5, jpeg_quality: int | None = 80,
-                 max_tabs: int = 12):
+                 memory: Any = None, goal_images: Any = None, threshold: float | None = 0.5,
+                 jpeg_quality: int | None = 80, max_tabs: int = 12):
         super().__init__(path, application_id, jpeg_quality)
         self.application_id = application_id.replace("/", "_")
         self.limits = limits
         self.memory = memory
+        self.goal_images = goal_images
         self.threshold = threshold
         self.max_tabs = max_tabs
         self.episodes: list[tuple[str, tuple[str, ...]]] = []  # (prefix, camera names)
@@ -443,12 +446,25 @@ class EpisodeViews(EpisodeRecorder):
         state = g.get("observation").detach().cpu().numpy().reshape(-1)
         s.log(f"{prefix}/recovery/goal/observation", rr.BarChart(state))
         s.log(f"{prefix}/world/goal", rr.Points3D([state[:3]], radii=0.012, colors=[(44, 160, 44)], labels=["goal"]))
+        image = None
         for key in g.keys():
             if isinstance(key, str) and key.startswith("pixels"):
-                im = np.ascontiguousarray(g.get(key).detach().cpu().numpy().astype(np.uint8))
-                s.log(f"{prefix}/recovery/goal/image", rr.Image(im))
+                image = np.ascontiguousarray(g.get(key).detach().cpu().numpy().astype(np.uint8))
                 break
         info = [f"memory entry {goal} of {len(self.memory)}"]
+        if image is None and self.goal_images is not None:
+            cams = self.goal_images(goal)
+            if cams:
+                image = cams.get("scene", next(iter(cams.values())))
+                dev = getattr(self.goal_images, "deviation", {}).get(goal)
+                info.append("image: its source episode replayed" + (f" (state within {dev:.1e})" if dev is not None
+                                                                    else ""))
+            else:
+                info.append("image: none (the replay of its source episode drifted)")
+        if image is not None:
+            im = rr.Image(image)
+            s.log(f"{prefix}/recovery/goal/image", im.compress(jpeg_quality=self.jpeg_quality) if self.jpeg_quality
+                  else im)
         for name in ("value_start", "value_goal", "t", "episode_id"):
             if name in entry.keys():
                 info.append(f"{name}: {float(entry.get(name).reshape(-1)[0]):.3g}")

@@ -104,17 +104,24 @@ def render_snapshot(path: str, out_png: str, *, episode: str | None = None, step
                              if s is not None and strip)
         step = min(int(chunk_steps[0]) + 2, T) if chunk_steps else T // 2
     cameras = sorted(e for e in data if e.startswith(f"{episode}/cameras/"))
+    panels = [(cam, _image_at(data, cam, step), f"{cam.rsplit('/', 1)[-1]} camera, step {step}") for cam in cameras]
+    goal_steps, goal_images = _rows(data.get(f"{episode}/recovery/goal/image", {}), "EncodedImage:blob")
+    if goal_steps.size and (goal_steps <= step).any():  # the goal of the chunk running at (or last before) step
+        i = int(np.flatnonzero(goal_steps <= step)[-1])
+        from PIL import Image
 
-    fig = plt.figure(figsize=(15, 7.5))
-    grid = fig.add_gridspec(2, max(3, len(cameras) + 1), height_ratios=[1.25, 1.0])
-    for j, cam in enumerate(cameras):
+        panels.append(("goal", np.asarray(Image.open(io.BytesIO(goal_images[i]))),
+                       f"retrieved goal (chunk of step {int(goal_steps[i])})"))
+
+    fig = plt.figure(figsize=(15 + 3 * (len(panels) > 2), 7.5))
+    grid = fig.add_gridspec(2, max(3, len(panels) + 1), height_ratios=[1.25, 1.0])
+    for j, (_, img, label) in enumerate(panels):
         ax = fig.add_subplot(grid[0, j])
-        img = _image_at(data, cam, step)
         if img is not None:
             ax.imshow(img)
-        ax.set_title(f"{cam.rsplit('/', 1)[-1]} camera, step {step}", fontsize=9)
+        ax.set_title(label, fontsize=9)
         ax.axis("off")
-    ax3 = fig.add_subplot(grid[0, len(cameras):], projection="3d")
+    ax3 = fig.add_subplot(grid[0, len(panels):], projection="3d")
     _draw_world(ax3, data, episode, step)
     ax = fig.add_subplot(grid[1, :])
     _draw_series(ax, data, episode, who_steps, who_states, T, step)
