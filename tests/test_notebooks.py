@@ -49,6 +49,8 @@ def _execute(path: str) -> dict:
     return _EXECUTED[path]
 
 
+# the budget of one notebook's run (each takes 0.5-5 s on a quiet 2-core CPU, ~15 s under load)
+@pytest.mark.timeout(300)
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
 def test_notebook_is_stripped_and_runs(path, monkeypatch):
     monkeypatch.setenv("MPLBACKEND", "Agg")
