@@ -155,6 +155,27 @@ def draw_figures(data_dir: str, out_dir: str) -> list[str]:
     return written
 
 
+def note_curve_coverage(data_dir: str, results: str) -> list[tuple[str, str, int]]:
+    """Print the run records that the learning curves do not hold (their folders were gone at export)."""
+    from uniintervene_trl.viz.figure_data import records_without_curves
+
+    path = os.path.join(data_dir, "learning_curves.json")
+    if not os.path.isfile(path):
+        return []
+    with open(path) as f:
+        curves = json.load(f)
+    try:
+        records = load_runs(results)
+    except ResultsError:
+        return []  # the tables report a bad results file
+    missing = records_without_curves(curves, records)
+    if missing:
+        runs = ", ".join(f"{m} {t} seed {s}" for m, t, s in missing)
+        print(f"--figures: {len(missing)} record(s) of {results} have no learning curve "
+              f"(no finished run folder at the last --export-figures): {runs}")
+    return missing
+
+
 def _default_settings() -> dict:
     """Flattened defaults a filter on a config key falls back to (HIL runs: HILConfig; BC: BCConfig)."""
     import dataclasses
@@ -206,6 +227,8 @@ def main() -> None:
         export_figures(args.runs, args.figure_data)
     if args.figures:
         draw_figures(args.figure_data, args.figures)
+    if args.figures and os.path.exists(args.results):
+        note_curve_coverage(args.figure_data, args.results)
     if (args.export_figures or args.figures) and not args.critic and not os.path.exists(args.results):
         print(f"make_table.py: no {args.results}: tables skipped")
         return

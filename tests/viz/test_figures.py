@@ -18,7 +18,12 @@ from uniintervene_trl.viz import (
     plot_trigger_cases,
     plot_value_overlays,
 )
-from uniintervene_trl.viz.figure_data import band_over_seeds, bin_episode_log, pick_trigger_episode
+from uniintervene_trl.viz.figure_data import (
+    band_over_seeds,
+    bin_episode_log,
+    pick_trigger_episode,
+    records_without_curves,
+)
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 
@@ -159,3 +164,25 @@ def test_make_table_figures(runs, tmp_path):
     assert "skipped value_overlays.png" in out.stdout and "tables skipped" in out.stdout
     with open(data / "learning_curves.json") as f:
         assert json.load(f)["methods"]["hil_serl"]["tasks"]["PickEggplant"]["seeds"] == [0, 1]
+
+
+def test_records_without_curves(runs, tmp_path):
+    """A record whose run folder was gone at export is named; make_table --figures prints it."""
+    lc = export_learning_curves(runs, bin_steps=200)
+    base = {"steps": 1000, "sr": 0.5, "ir": 0.3, "ir_thirds": [0.4, 0.3, 0.2], "training_success": 0.8,
+            "wall_clock_s": 60.0, "config": {}, "commit": "abc1234"}
+    records = [{**base, "method": "hil_serl", "task": "PickEggplant", "seed": s} for s in (0, 1, 2)]
+    records += [{**base, "method": "bc", "task": "PickEggplant", "seed": 0},
+                {**base, "method": "hil_serl", "task": "NotATask", "seed": 0}]
+    assert records_without_curves(lc, records) == [("hil_serl", "PickEggplant", 2)]
+    data = tmp_path / "figure_data"
+    data.mkdir()
+    (data / "learning_curves.json").write_text(json.dumps(lc))
+    results = tmp_path / "runs.json"
+    results.write_text(json.dumps(records[:4]))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": ROOT}
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "make_table.py"), "--figure-data", str(data),
+                          "--figures", str(tmp_path / "figs"), "--results", str(results)],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "1 record(s)" in out.stdout and "hil_serl PickEggplant seed 2" in out.stdout

@@ -35,6 +35,7 @@ __all__ = [
     "export_trigger_cases",
     "export_value_overlays",
     "pick_trigger_episode",
+    "records_without_curves",
 ]
 
 _DIGITS = 4
@@ -204,6 +205,34 @@ def export_learning_curves(runs_root: str, methods: Sequence[str] | None = None,
         if per_task:
             out["methods"][method] = {"label": METHOD_NAMES.get(method, method), "tasks": per_task}
     return out
+
+
+def records_without_curves(curves: dict, records: Sequence[dict]) -> list[tuple[str, str, int]]:
+    """The ``(method, task, seed)`` of run records that the learning-curve data does not hold.
+
+    The curves come from the run folders present at export (:func:`export_learning_curves`),
+    the tables from every record of ``runs.json``; a record whose folder was gone (or not yet
+    finished) at export has a table entry and no curve. Only methods and tasks the curves
+    could show are compared (the curves' ``tasks``).
+
+    Args:
+        curves: the output of :func:`export_learning_curves` (or its JSON).
+        records: run records (``method``, ``task``, ``seed``), e.g. ``docs/results/runs.json``.
+
+    Returns:
+        The missing ``(method, task, seed)``, sorted, each once.
+
+    Examples:
+        >>> c = {"tasks": ["A"], "methods": {"hil": {"tasks": {"A": {"seeds": [0]}}}}}
+        >>> records_without_curves(c, [{"method": "hil", "task": "A", "seed": s} for s in (0, 1)])
+        [('hil', 'A', 1)]
+    """
+    tasks = set(curves.get("tasks") or [])
+    held = {(m, t, int(s)) for m, v in curves.get("methods", {}).items()
+            for t, c in v.get("tasks", {}).items() for s in c.get("seeds", [])}
+    wanted = {(r["method"], r["task"], int(r["seed"])) for r in records
+              if r.get("task") in tasks and r.get("seed") is not None}
+    return sorted(wanted - held)
 
 
 def _resample(y: np.ndarray, grid: int) -> np.ndarray:
