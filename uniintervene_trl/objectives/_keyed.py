@@ -13,15 +13,24 @@ __all__ = ["KeyedLossModule"]
 class KeyedLossModule(LossModule):
     """Base of the critic and recovery losses: ``in_keys`` built lazily from :attr:`tensor_keys`.
 
-    Subclasses implement :meth:`_set_in_keys` (set ``self._in_keys`` from ``self.tensor_keys``);
+    Subclasses define ``_set_in_keys()`` (set ``self._in_keys`` from ``self.tensor_keys``; the
+    hook TorchRL's losses use too), checked when the subclass is defined;
     :meth:`set_keys` (TorchRL's) calls :meth:`_forward_value_estimator_keys`, which here only
     drops the cached list, so the next read of :attr:`in_keys` rebuilds it.
+
+    Examples:
+        >>> class Bare(KeyedLossModule):
+        ...     pass
+        Traceback (most recent call last):
+        TypeError: Bare must define _set_in_keys() (set self._in_keys from self.tensor_keys)
     """
 
     _in_keys: list[NestedKey] | None = None
 
-    def _set_in_keys(self) -> None:
-        raise NotImplementedError(f"{type(self).__name__} must set self._in_keys in _set_in_keys()")
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if not callable(getattr(cls, "_set_in_keys", None)):
+            raise TypeError(f"{cls.__name__} must define _set_in_keys() (set self._in_keys from self.tensor_keys)")
 
     def _forward_value_estimator_keys(self, **kwargs: Any) -> None:
         # no value estimator: only the keys read change
