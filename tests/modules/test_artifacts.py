@@ -117,9 +117,14 @@ def test_legacy_recovery_policy_artifact_decodes_the_same():
     ref = json.loads((ART / "reference_recovery.json").read_text())
     inputs = torch.load(ART / "recovery_inputs.pt", weights_only=True)["inputs"]
     tokens, logits = policy.generate(*inputs, return_logits=True)
+    # the greedy tokens are compared exactly: every argmax wins by >= 2e-3 (measured 2.4e-3), ~1000x the float32
+    # noise other CPU kernels add, so no machine can flip one; the logits with a tolerance (rtol 1e-5)
+    decoded = logits.abs().sum(-1) > 0
+    top2 = logits[decoded].topk(2, -1).values
+    assert float((top2[:, 0] - top2[:, 1]).min()) > 1e-3
     assert tokens.tolist() == ref["tokens"]
     fin = torch.isfinite(logits)
     lf = torch.where(fin, logits, torch.zeros_like(logits)).double()
     assert int(fin.sum()) == ref["logits_finite"]
-    assert float(lf.sum()) == pytest.approx(float.fromhex(ref["logits_sum"]), rel=1e-6)
-    assert float(lf.pow(2).sum()) == pytest.approx(float.fromhex(ref["logits_sq"]), rel=1e-6)
+    assert float(lf.sum()) == pytest.approx(float.fromhex(ref["logits_sum"]), rel=1e-5)
+    assert float(lf.pow(2).sum()) == pytest.approx(float.fromhex(ref["logits_sq"]), rel=1e-5)
