@@ -28,6 +28,8 @@ Examples:
 
 from __future__ import annotations
 
+from typing import Literal
+
 from tensordict import NestedKey
 from ur7e_envs.types import (
     CAMERAS,
@@ -68,6 +70,9 @@ __all__ = [
     "RECOVERY_LOGITS_KEY",
     "RECOVERY_CHUNK_KEY",
     "RECOVERY_CHUNK_VALID_KEY",
+    "RECOVERY_HEADS",
+    "RecoveryHead",
+    "ACTION_CHUNK_KEY",
     "INSTRUCTION_EMBEDDING_KEY",
 ]
 
@@ -130,6 +135,11 @@ RECOVERY_LOGITS_KEY = "recovery_logits"
 RECOVERY_CHUNK_KEY = "recovery_chunk"
 #: whether the chunk's tokens decoded to a well-formed ``8 x 7`` chunk, ``[..., 1]`` bool.
 RECOVERY_CHUNK_VALID_KEY = "recovery_chunk_valid"
+#: a recovery segment's executed (target) chunk of raw env actions, ``[..., 8, 7]``.
+ACTION_CHUNK_KEY = "action_chunk"
+#: the recovery policy's chunk head: FAST tokens (the paper's), an L1 chunk regression (ACT) or flow matching (pi0)
+RecoveryHead = Literal["fast", "l1", "flow"]
+RECOVERY_HEADS: tuple[RecoveryHead, ...] = ("fast", "l1", "flow")
 #: the instruction embedding (same key as the proxy value's ``INSTRUCTION_KEY``).
 INSTRUCTION_EMBEDDING_KEY = "instruction_embedding"
 #: the instruction embedding an instruction-conditioned value / critic reads

@@ -372,9 +372,15 @@ def test_actor_with_fast_tokenizer():
 # ------------------------------------------------------------------------------ layout
 def test_modules_recovery_reexports_the_split_modules():
     import uniintervene_trl.modules.recovery as facade
-    from uniintervene_trl.modules import recovery_actor, recovery_policy, recovery_tokens
+    from uniintervene_trl.modules import (
+        recovery_actor,
+        recovery_heads,
+        recovery_policy,
+        recovery_tokens,
+    )
 
-    homes = {name: mod for mod in (recovery_tokens, recovery_policy, recovery_actor) for name in mod.__all__}
+    homes = {name: mod for mod in (recovery_tokens, recovery_policy, recovery_heads, recovery_actor)
+             for name in mod.__all__}
     assert sorted(facade.__all__) == sorted(homes)
     for name in facade.__all__:
         assert getattr(facade, name) is getattr(homes[name], name), name

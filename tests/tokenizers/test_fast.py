@@ -348,3 +348,25 @@ def test_speed(tok):
     t2 = time.perf_counter()
     # well under a second each on a quiet machine (about 0.02-0.05 s); generous for a loaded one
     assert t1 - t0 < 2.0 and t2 - t1 < 2.0, (t1 - t0, t2 - t1)
+
+
+def test_token_lengths_count_each_tokens_coefficients(tok, data, tmp_path):
+    lengths = tok.token_lengths
+    assert lengths.shape == (tok.vocab_size,) and lengths.min() >= 1
+    # every encoded chunk's tokens carry exactly H * D coefficients
+    ids = tok.encode(data[1][:50])
+    assert all(int(lengths[seq].sum()) == H * D for seq in ids)
+    # the single-symbol alphabet comes first in the BPE vocabulary, merges are longer
+    assert (lengths[: tok.alphabet_size] == 1).all() and (lengths[tok.alphabet_size:] >= 2).all()
+    path = tok.save(str(tmp_path / "fast"))
+    state = json.loads(open(os.path.join(path, CONFIG_FILE)).read())
+    assert state["token_lengths"] == lengths.tolist()
+    np.testing.assert_array_equal(FASTTokenizer.load(path).token_lengths, lengths)
+    # a table that does not match the BPE model is refused; a file without one (older) still loads
+    state["token_lengths"] = [1] * len(lengths)
+    open(os.path.join(path, CONFIG_FILE), "w").write(json.dumps(state))
+    with pytest.raises(ValueError, match="coefficient counts differ"):
+        FASTTokenizer.load(path)
+    del state["token_lengths"]
+    open(os.path.join(path, CONFIG_FILE), "w").write(json.dumps(state))
+    np.testing.assert_array_equal(FASTTokenizer.load(path).token_lengths, lengths)

@@ -43,14 +43,27 @@ faster on this CPU).
 Artifacts: :func:`save_recovery_policy` / :func:`load_recovery_policy` (``weights.pt`` +
 ``config.json``; the tokenizer is saved separately with its own ``save``).
 
-The code lives in three modules, re-exported here: :mod:`~uniintervene_trl.modules.recovery_tokens`
-(the token layout helpers), :mod:`~uniintervene_trl.modules.recovery_policy` (config, network,
-decoding, artifacts) and :mod:`~uniintervene_trl.modules.recovery_actor` (:class:`RecoveryActor`).
+Beside FAST, ``RecoveryPolicyConfig.head`` selects a continuous chunk head on the same context:
+``"l1"`` (direct chunk regression, ACT's L1 loss) or ``"flow"`` (flow matching, pi0's decoding),
+:mod:`~uniintervene_trl.modules.recovery_heads`. With the tokenizer's coefficient table,
+:class:`RecoveryActor` masks FAST decoding so that every chunk is valid by construction
+(:class:`CoefficientBudget`).
+
+The code lives in four modules, re-exported here: :mod:`~uniintervene_trl.modules.recovery_tokens`
+(the token layout helpers and the decoding budget), :mod:`~uniintervene_trl.modules.recovery_policy`
+(config, network, decoding, artifacts), :mod:`~uniintervene_trl.modules.recovery_heads` (the
+continuous heads) and :mod:`~uniintervene_trl.modules.recovery_actor` (:class:`RecoveryActor`).
 """
 
 from __future__ import annotations
 
 from .recovery_actor import RecoveryActor
+from .recovery_heads import (
+    ChunkRegressionHead,
+    FlowMatchingHead,
+    FlowPrediction,
+    sinusoidal_time_embedding,
+)
 from .recovery_policy import (
     RecoveryInputs,
     RecoveryPolicy,
@@ -60,6 +73,7 @@ from .recovery_policy import (
     save_recovery_policy,
 )
 from .recovery_tokens import (
+    CoefficientBudget,
     pad_token_sequences,
     recovery_vocab_size,
     special_token_ids,
@@ -69,6 +83,10 @@ from .recovery_tokens import (
 )
 
 __all__ = [
+    "ChunkRegressionHead",
+    "CoefficientBudget",
+    "FlowMatchingHead",
+    "FlowPrediction",
     "RecoveryActor",
     "RecoveryInputs",
     "RecoveryPolicy",
@@ -78,6 +96,7 @@ __all__ = [
     "recovery_in_keys",
     "recovery_vocab_size",
     "save_recovery_policy",
+    "sinusoidal_time_embedding",
     "special_token_ids",
     "strip_token_sequences",
     "teacher_forcing_inputs",

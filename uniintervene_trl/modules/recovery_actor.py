@@ -17,7 +17,7 @@ from .._keys import (
     RECOVERY_TOKENS_KEY,
 )
 from .recovery_policy import RecoveryPolicy
-from .recovery_tokens import strip_token_sequences
+from .recovery_tokens import CoefficientBudget, strip_token_sequences
 
 __all__ = ["RecoveryActor"]
 
@@ -36,19 +36,34 @@ class RecoveryActor(TensorDictModuleBase):
     default: zero-pad or truncate the coefficients and decode), ``"zeros"`` (the midpoint of
     the normalization range) or ``"hold"`` (NaN: the caller keeps its previous chunk).
 
-    Writes ``recovery_tokens`` ``[*B, max_len]`` int64, ``recovery_chunk`` ``[*B, H, D]``
+    With a tokenizer that has a ``token_lengths`` table (:class:`FASTTokenizer` does) and
+    ``constrained`` (the default), decoding is masked by a
+    :class:`~uniintervene_trl.modules.recovery_tokens.CoefficientBudget` of ``H * D``
+    coefficients, so every decode is valid by construction; the fallback above then only
+    serves tokens from elsewhere (:meth:`decode_tokens`).
+
+    A policy with a continuous head (``head="l1"`` or ``"flow"``) needs no tokenizer (pass
+    ``None``): its chunk is regressed or integrated (:meth:`RecoveryPolicy.predict_chunk`),
+    ``valid`` is whether it is finite, and no tokens or logits are written.
+
+    Writes ``recovery_tokens`` ``[*B, max_len]`` int64 (FAST head), ``recovery_chunk`` ``[*B, H, D]``
     float32, ``recovery_chunk_valid`` ``[*B, 1]`` bool (and ``recovery_logits``
     ``[*B, max_len, V + 3]`` when ``write_logits``), for batch shape ``[]`` or ``[B]``.
 
     Args:
         policy: the recovery policy.
         tokenizer: a fitted tokenizer with ``decode(list[list[int]]) -> (chunks [N, H, D],
-            valid [N])`` and ``vocab_size <= policy.config.vocab_size``.
+            valid [N])`` and ``vocab_size <= policy.config.vocab_size`` (``None`` for a
+            continuous head).
         in_keys: the input keys in :meth:`RecoveryPolicy.forward` order (default
             :attr:`RecoveryPolicy.in_keys`, :func:`recovery_in_keys` of the policy's config).
         write_logits: also write the masked greedy step logits.
         chunk_shape: ``(H, D)`` of a chunk (default: the tokenizer's ``config.horizon`` /
-            ``config.action_dim`` if it has them, else ``(8, 7)``).
+            ``config.action_dim`` if it has them, else ``(8, 7)``; a continuous head's own).
+        constrained: mask decoding with the tokenizer's coefficient budget (when it has
+            ``token_lengths``); ``False`` decodes unconstrained (the paper's plain greedy decode).
+        sample: sample tokens (FAST) at ``temperature`` instead of the greedy argmax.
+        temperature: sampling temperature.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -68,14 +83,23 @@ class RecoveryActor(TensorDictModuleBase):
         (torch.Size([8, 7]), torch.Size([32]), torch.Size([1]))
     """
 
-    def __init__(self, policy: RecoveryPolicy, tokenizer: Any, *, in_keys: Sequence[NestedKey] | None = None,
-                 write_logits: bool = False, chunk_shape: tuple[int, int] | None = None):
+    def __init__(self, policy: RecoveryPolicy, tokenizer: Any = None, *, in_keys: Sequence[NestedKey] | None = None,
+                 write_logits: bool = False, chunk_shape: tuple[int, int] | None = None, constrained: bool = True,
+                 sample: bool = False, temperature: float = 1.0):
         super().__init__()
         cfg = policy.config
-        tok_vocab = int(tokenizer.vocab_size)
-        if tok_vocab > cfg.vocab_size:
-            raise ValueError(f"the tokenizer's vocabulary ({tok_vocab}) exceeds the policy's vocab_size "
-                             f"({cfg.vocab_size}): its ids would collide with PAD/BOS/EOS")
+        self.budget: CoefficientBudget | None = None
+        if cfg.continuous:
+            if write_logits:
+                raise ValueError(f"head={cfg.head!r} has no token logits to write")
+            chunk_shape = (cfg.horizon, cfg.action_dim)
+        else:
+            if tokenizer is None:
+                raise ValueError("the FAST head needs its tokenizer to decode tokens into a chunk")
+            tok_vocab = int(tokenizer.vocab_size)
+            if tok_vocab > cfg.vocab_size:
+                raise ValueError(f"the tokenizer's vocabulary ({tok_vocab}) exceeds the policy's vocab_size "
+                                 f"({cfg.vocab_size}): its ids would collide with PAD/BOS/EOS")
         default = policy.in_keys
         in_keys = default if in_keys is None else list(in_keys)
         if len(in_keys) != len(default):
@@ -87,9 +111,14 @@ class RecoveryActor(TensorDictModuleBase):
             tcfg = getattr(tokenizer, "config", None)
             chunk_shape = (int(getattr(tcfg, "horizon", 8)), int(getattr(tcfg, "action_dim", 7)))
         self.chunk_shape = tuple(chunk_shape)
+        self.sample, self.temperature = bool(sample), float(temperature)
+        lengths = getattr(tokenizer, "token_lengths", None)
+        if constrained and lengths is not None and not cfg.continuous:
+            h, d = self.chunk_shape
+            self.budget = CoefficientBudget(lengths, h * d, cfg.vocab_size)
         self.in_keys = in_keys
-        self.out_keys = [RECOVERY_TOKENS_KEY, RECOVERY_CHUNK_KEY, RECOVERY_CHUNK_VALID_KEY] + (
-            [RECOVERY_LOGITS_KEY] if write_logits else [])
+        self.out_keys = ([] if cfg.continuous else [RECOVERY_TOKENS_KEY]) + [
+            RECOVERY_CHUNK_KEY, RECOVERY_CHUNK_VALID_KEY] + ([RECOVERY_LOGITS_KEY] if write_logits else [])
 
     def _inputs(self, td: TensorDictBase) -> tuple[Any, ...]:
         return self.policy.read_inputs(td, self.in_keys)  # a missing key is a KeyError
@@ -109,7 +138,13 @@ class RecoveryActor(TensorDictModuleBase):
         return chunk.reshape(*lead, h, d), valid.reshape(*lead, 1)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        out = self.policy.generate(*self._inputs(tensordict), return_logits=self.write_logits)
+        if self.policy.config.continuous:
+            chunk = self.policy.predict_chunk(*self._inputs(tensordict)).float()
+            tensordict.set(RECOVERY_CHUNK_KEY, chunk)
+            tensordict.set(RECOVERY_CHUNK_VALID_KEY, torch.isfinite(chunk).flatten(-2).all(-1, keepdim=True))
+            return tensordict
+        out = self.policy.generate(*self._inputs(tensordict), return_logits=self.write_logits, budget=self.budget,
+                                   sample=self.sample, temperature=self.temperature)
         tokens, logits = out if self.write_logits else (out, None)
         chunk, valid = self.decode_tokens(tokens)
         tensordict.set(RECOVERY_TOKENS_KEY, tokens)

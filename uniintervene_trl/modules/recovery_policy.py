@@ -27,11 +27,14 @@ from .._keys import (
     INSTRUCTION_EMBEDDING_KEY,
     OBS_MODES,
     OBSERVATION_KEY,
+    RECOVERY_HEADS,
     ObsMode,
+    RecoveryHead,
 )
 from ._artifacts import CONFIG_FILE, ArtifactMessages, load_artifact, save_artifact
 from .encoders import mlp
-from .recovery_tokens import special_token_ids
+from .recovery_heads import ChunkRegressionHead, FlowMatchingHead, FlowPrediction
+from .recovery_tokens import CoefficientBudget, special_token_ids
 
 __all__ = [
     "RecoveryInputs",
@@ -47,6 +50,10 @@ __all__ = [
 RecoveryInputs = torch.Tensor | tuple[torch.Tensor, ...]
 
 _FORMAT = "uniintervene_trl.recovery_policy/1"
+#: config fields :meth:`RecoveryPolicyConfig.to_dict` leaves out at their defaults (older artifacts lack them)
+_OMITTED_AT_DEFAULT = (("encoder", "default"), ("encoder_kwargs", None), ("obs_mode", "state"), ("head", "fast"),
+                       ("horizon", 8), ("action_dim", 7), ("head_hidden", [256, 256]), ("flow_steps", 10),
+                       ("flow_time_alpha", 1.5), ("flow_time_beta", 1.0), ("flow_prediction", "sample"))
 _MESSAGES = ArtifactMessages.named("recovery-policy")
 
 
@@ -83,10 +90,24 @@ class RecoveryPolicyConfig:
             memory does not store: a missing goal image is a ``KeyError`` naming the key.
         encoder_kwargs: the registry encoder's arguments (JSON form: configs as dicts).
         obs_mode: ``"state"`` or a pixel mode (only for a camera ``encoder``).
+        head: how the chunk is produced from the context: ``"fast"`` (the paper's FAST tokens
+            through the causal Transformer, Eq. 8), ``"l1"`` (a direct ``H x D`` regression with
+            an L1 loss, as ACT) or ``"flow"`` (a flow-matching action expert, as pi0;
+            :mod:`~uniintervene_trl.modules.recovery_heads`). The continuous heads ignore
+            ``vocab_size``, ``max_len``, ``layers``, ``heads`` and ``ff_dim``.
+        horizon: chunk length ``H`` of a continuous head (8).
+        action_dim: action dimension ``D`` of a continuous head (7).
+        head_hidden: hidden widths of a continuous head's MLP [U: (256, 256)].
+        flow_steps: Euler integration steps of the flow head at inference (pi0: 10).
+        flow_time_alpha: ``alpha`` of the flow head's training timestep ``Beta(alpha, beta)`` (pi0: 1.5).
+        flow_time_beta: ``beta`` of that distribution (pi0: 1).
+        flow_prediction: the flow network's output, ``"sample"`` (the clean chunk, our default:
+            it trains far faster with an MLP) or ``"velocity"`` (pi0's);
+            :class:`~uniintervene_trl.modules.recovery_heads.FlowMatchingHead`.
 
-    ``encoder``, ``encoder_kwargs`` and ``obs_mode`` are written by :meth:`to_dict` only when
-    not at their defaults, so older configs (and artifacts) load and new default ones are
-    unchanged.
+    ``encoder``, ``encoder_kwargs``, ``obs_mode`` and the head fields are written by
+    :meth:`to_dict` only when not at their defaults, so older configs (and artifacts) load and
+    new default ones are unchanged.
 
     Examples:
         >>> cfg = RecoveryPolicyConfig(obs_dim=10, goal_obs_dim=10, goal_state_dim=7, vocab_size=100)
@@ -114,9 +135,23 @@ class RecoveryPolicyConfig:
     encoder: str = "default"
     encoder_kwargs: dict[str, Any] | None = None
     obs_mode: ObsMode = "state"
+    head: RecoveryHead = "fast"
+    horizon: int = 8
+    action_dim: int = 7
+    head_hidden: tuple[int, ...] = (256, 256)
+    flow_steps: int = 10
+    flow_time_alpha: float = 1.5
+    flow_time_beta: float = 1.0
+    flow_prediction: FlowPrediction = "sample"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "context_hidden", tuple(int(h) for h in self.context_hidden))
+        object.__setattr__(self, "head_hidden", tuple(int(h) for h in self.head_hidden))
+        if self.head not in RECOVERY_HEADS:
+            raise ValueError(f"unknown recovery head {self.head!r}: one of {RECOVERY_HEADS}")
+        if self.horizon < 1 or self.action_dim < 1 or self.flow_steps < 1:
+            raise ValueError(f"horizon, action_dim and flow_steps must be positive, got {self.horizon}, "
+                             f"{self.action_dim}, {self.flow_steps}")
         if self.encoder_kwargs is not None:
             from .backbones import encoder_kwargs_to_json  # never imports transformers
 
@@ -145,10 +180,16 @@ class RecoveryPolicyConfig:
         """JSON-serializable constructor arguments."""
         d = asdict(self)
         d["context_hidden"] = list(self.context_hidden)
-        for name, default in (("encoder", "default"), ("encoder_kwargs", None), ("obs_mode", "state")):
+        d["head_hidden"] = list(self.head_hidden)
+        for name, default in _OMITTED_AT_DEFAULT:
             if d[name] == default:  # the format of older artifacts
                 del d[name]
         return d
+
+    @property
+    def continuous(self) -> bool:
+        """Whether the head regresses or samples the chunk (``"l1"`` / ``"flow"``) instead of decoding tokens."""
+        return self.head != "fast"
 
 
 def recovery_in_keys(goal: bool = True, instruction: bool = False, cameras: Sequence[str] = ()
@@ -231,6 +272,17 @@ class RecoveryPolicy(nn.Module):
             self.register_buffer("goal_state_scale", torch.ones(c.goal_state_dim))
             in_dim += goal_features + c.goal_state_dim
         self.context = mlp(in_dim, c.context_hidden, c.width)
+        self.chunk_head: ChunkRegressionHead | FlowMatchingHead | None = None
+        if c.continuous:
+            self.register_buffer("action_loc", torch.zeros(c.action_dim))
+            self.register_buffer("action_scale", torch.ones(c.action_dim))
+            if c.head == "l1":
+                self.chunk_head = ChunkRegressionHead(c.width, c.horizon, c.action_dim, c.head_hidden)
+            else:
+                self.chunk_head = FlowMatchingHead(c.width, c.horizon, c.action_dim, c.head_hidden,
+                                                   steps=c.flow_steps, time_alpha=c.flow_time_alpha,
+                                                   time_beta=c.flow_time_beta, prediction=c.flow_prediction)
+            return
         self.token_embedding = nn.Embedding(self.num_classes, c.width)
         self.position_embedding = nn.Parameter(torch.zeros(c.max_len + 1, c.width))
         layer = nn.TransformerEncoderLayer(c.width, c.heads, c.ff_dim, c.dropout, batch_first=True, norm_first=True)
@@ -305,7 +357,7 @@ class RecoveryPolicy(nn.Module):
     def set_normalization(self, obs: tuple[torch.Tensor, torch.Tensor] | None = None,
                           goal_obs: tuple[torch.Tensor, torch.Tensor] | None = None,
                           goal_state: tuple[torch.Tensor, torch.Tensor] | None = None,
-                          min_scale: float = 1e-3) -> None:
+                          min_scale: float = 1e-3, actions: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
         """Set the standardizations ``(x - loc) / max(scale, min_scale)`` (saved in the state dict).
 
         Args:
@@ -313,10 +365,14 @@ class RecoveryPolicy(nn.Module):
             goal_obs: ``(loc, scale)`` of ``o_g`` (ignored when ``goal=False``).
             goal_state: ``(loc, scale)`` of ``s_g`` (ignored when ``goal=False``).
             min_scale: floor of the scales.
+            actions: ``(loc, scale)`` of the chunk's actions (continuous heads only; ignored for FAST,
+                whose tokenizer normalizes).
         """
         pairs = {"obs": obs}
         if self.config.goal:
             pairs.update(goal_obs=goal_obs, goal_state=goal_state)
+        if self.config.continuous:
+            pairs["action"] = actions
         for name, pair in pairs.items():
             if pair is None:
                 continue
@@ -325,8 +381,9 @@ class RecoveryPolicy(nn.Module):
             scale_buf.copy_(torch.as_tensor(pair[1]).reshape(scale_buf.shape).clamp_min(min_scale))
 
     def fit_normalization(self, obs: torch.Tensor, goal_obs: torch.Tensor | None = None,
-                          goal_state: torch.Tensor | None = None, min_scale: float = 1e-3) -> None:
-        """Set the standardizations to the per-dimension mean / std of data ``[..., dim]``."""
+                          goal_state: torch.Tensor | None = None, min_scale: float = 1e-3,
+                          actions: torch.Tensor | None = None) -> None:
+        """Set the standardizations to the per-dimension mean / std of data ``[..., dim]`` (``actions``: chunks)."""
 
         def stats(x: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor] | None:
             if x is None:
@@ -334,7 +391,56 @@ class RecoveryPolicy(nn.Module):
             x = x.detach().reshape(-1, x.shape[-1]).double()
             return x.mean(0).float(), x.std(0, unbiased=False).float()
 
-        self.set_normalization(stats(obs), stats(goal_obs), stats(goal_state), min_scale=min_scale)
+        self.set_normalization(stats(obs), stats(goal_obs), stats(goal_state), min_scale=min_scale,
+                               actions=stats(actions))
+
+    # ---------------------------------------------------------------- continuous heads
+    def _require_head(self, continuous: bool, what: str) -> None:
+        if self.config.continuous != continuous:
+            kind = "a continuous head ('l1' / 'flow')" if continuous else "the FAST token head"
+            raise RuntimeError(f"{what} needs {kind}; this policy has head={self.config.head!r}")
+
+    def normalize_actions(self, chunk: torch.Tensor) -> torch.Tensor:
+        """Raw action chunks ``[..., H, D]`` -> the continuous head's normalized units."""
+        self._require_head(True, "normalize_actions")
+        return (chunk.to(self.action_loc.dtype) - self.action_loc) / self.action_scale
+
+    def chunk_loss(self, obs: RecoveryInputs, goal_obs: RecoveryInputs | None, goal_state: torch.Tensor | None,
+                   instruction: torch.Tensor | None, chunk: torch.Tensor,
+                   generator: torch.Generator | None = None) -> torch.Tensor:
+        """The continuous head's loss on raw target chunks ``[..., H, D]`` (L1, or flow-matching MSE)."""
+        self._require_head(True, "chunk_loss")
+        ctx = self.encode_context(obs, goal_obs, goal_state, instruction)
+        h, d = self.config.horizon, self.config.action_dim
+        if tuple(chunk.shape[-2:]) != (h, d):
+            raise ValueError(f"target chunks must be [..., {h}, {d}], got {tuple(chunk.shape)}")
+        target = self.normalize_actions(chunk).reshape(-1, h, d)
+        return self.chunk_head.loss(ctx.reshape(-1, ctx.shape[-1]), target, generator)
+
+    @torch.no_grad()
+    def predict_chunk(self, obs: RecoveryInputs, goal_obs: RecoveryInputs | None = None,
+                      goal_state: torch.Tensor | None = None, instruction: torch.Tensor | None = None, *,
+                      generator: torch.Generator | None = None) -> torch.Tensor:
+        """The raw action chunk ``[..., H, D]`` of a continuous head (regressed, or integrated from noise).
+
+        Examples:
+            >>> cfg = RecoveryPolicyConfig(obs_dim=3, goal=False, head="flow", width=16, context_hidden=(16,),
+            ...                            head_hidden=(16,), flow_steps=2)
+            >>> RecoveryPolicy(cfg).predict_chunk(torch.zeros(5, 3)).shape
+            torch.Size([5, 8, 7])
+        """
+        self._require_head(True, "predict_chunk")
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.inference_mode():
+                ctx = self.encode_context(obs, goal_obs, goal_state, instruction)
+                lead = ctx.shape[:-1]
+                x = self.chunk_head.sample(ctx.reshape(-1, ctx.shape[-1]), generator=generator)
+                chunk = x * self.action_scale + self.action_loc
+        finally:
+            self.train(was_training)
+        return chunk.clone().reshape(*lead, self.config.horizon, self.config.action_dim)
 
     # ---------------------------------------------------------------- network
     def encode_context(self, obs: RecoveryInputs, goal_obs: RecoveryInputs | None = None,
@@ -398,6 +504,7 @@ class RecoveryPolicy(nn.Module):
                 logits ``[..., i, :]`` predict target ``i`` from ``tokens_in[..., :i + 1]``
                 only (causal).
         """
+        self._require_head(False, "forward (teacher-forced token logits)")
         length = tokens_in.shape[-1]
         if length > self.config.max_len:
             raise ValueError(f"{length} token positions exceed max_len={self.config.max_len}")
@@ -446,13 +553,16 @@ class RecoveryPolicy(nn.Module):
     @torch.no_grad()
     def generate(self, obs: RecoveryInputs, goal_obs: RecoveryInputs | None = None,
                  goal_state: torch.Tensor | None = None, instruction: torch.Tensor | None = None,
-                 max_len: int | None = None, *, use_cache: bool = True, return_logits: bool = False
-                 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-        """Greedy autoregressive decoding: token rows ``[..., max_len]`` (``t_0 ... EOS PAD ...``).
+                 max_len: int | None = None, *, use_cache: bool = True, return_logits: bool = False,
+                 budget: CoefficientBudget | None = None, sample: bool = False, temperature: float = 1.0,
+                 generator: torch.Generator | None = None) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """Greedy (or sampled) autoregressive decoding: token rows ``[..., max_len]`` (``t_0 ... EOS PAD ...``).
 
         BOS and PAD are masked out (never emitted as content); a row stops at its first EOS
         and is PAD afterwards; the last position is forced to EOS, so every row has one;
-        the loop stops as soon as every row has ended. Deterministic: no dropout.
+        the loop stops as soon as every row has ended. Deterministic without ``sample``: no
+        dropout. With a ``budget`` every row holds exactly ``budget.total`` coefficients (each
+        step's logits masked by :meth:`CoefficientBudget.mask`): valid by construction.
 
         Args:
             obs, goal_obs, goal_state, instruction: as :meth:`forward`.
@@ -461,13 +571,31 @@ class RecoveryPolicy(nn.Module):
                 prefix with :meth:`forward` at every step (the reference; same tokens).
             return_logits: also return the masked step logits ``[..., max_len, V + 3]``
                 (zeros after a row's early stop).
+            budget: the coefficient budget of the tokenizer (``None``: unconstrained, the
+                tokenizer's fallback handles a wrong length).
+            sample: draw each token from ``softmax(logits / temperature)`` instead of the argmax.
+            temperature: the sampling temperature (> 0).
+            generator: the random generator of the sampling.
 
         Returns:
             int64 tokens (and the logits when ``return_logits``).
+
+        Raises:
+            ValueError: ``max_len`` out of range, or too short for the budget's shortest row.
         """
+        self._require_head(False, "generate (token decoding)")
         length = self.config.max_len if max_len is None else int(max_len)
         if not 1 <= length <= self.config.max_len:
             raise ValueError(f"max_len must be in [1, {self.config.max_len}], got {max_len}")
+        if budget is not None:
+            if budget.vocab_size != self.config.vocab_size:
+                raise ValueError(f"the budget's vocab_size ({budget.vocab_size}) is not the policy's "
+                                 f"({self.config.vocab_size})")
+            if budget.positions_needed() > length:
+                raise ValueError(f"{length} positions cannot hold {budget.total} coefficients with this vocabulary "
+                                 f"(the shortest valid row takes {budget.positions_needed()}, EOS included)")
+        if sample and not temperature > 0:
+            raise ValueError(f"temperature must be positive, got {temperature}")
         was_training = self.training
         self.eval()
         try:
@@ -475,7 +603,8 @@ class RecoveryPolicy(nn.Module):
             with torch.inference_mode():
                 ctx = self.encode_context(obs, goal_obs, goal_state, instruction)
                 lead = ctx.shape[:-1]
-                tokens, logits = self._greedy(ctx.reshape(-1, ctx.shape[-1]), length, use_cache, return_logits)
+                tokens, logits = self._greedy(ctx.reshape(-1, ctx.shape[-1]), length, use_cache, return_logits,
+                                              budget, temperature if sample else None, generator)
         finally:
             self.train(was_training)
         tokens = tokens.clone().reshape(*lead, length)
@@ -483,11 +612,15 @@ class RecoveryPolicy(nn.Module):
             return tokens, logits.clone().reshape(*lead, length, self.num_classes)
         return tokens
 
-    def _greedy(self, ctx: torch.Tensor, length: int, use_cache: bool, return_logits: bool
-                ) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def _greedy(self, ctx: torch.Tensor, length: int, use_cache: bool, return_logits: bool,
+                budget: CoefficientBudget | None = None, temperature: float | None = None,
+                generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The decoding loop of :meth:`generate` over flat contexts ``[N, width]``."""
         n, w = ctx.shape
         dev = ctx.device
+        if budget is not None:
+            budget = budget.to(dev)
+            used = torch.zeros(n, dtype=torch.long, device=dev)
         tokens = torch.full((n, length), self.pad_id, dtype=torch.long, device=dev)
         logits_out = ctx.new_zeros(n, length, self.num_classes) if return_logits else None
         done = torch.zeros(n, dtype=torch.bool, device=dev)
@@ -507,11 +640,20 @@ class RecoveryPolicy(nn.Module):
             else:
                 inputs = torch.cat([torch.full((n, 1), self.bos_id, dtype=torch.long, device=dev), tokens[:, :i]], 1)
                 step = self.mask_logits(self._decode_logits(ctx, inputs)[:, -1])
+            if budget is not None:
+                step = step + budget.mask(used, i, length, step.dtype)
             if logits_out is not None:
                 logits_out[:, i] = step
-            token = step.argmax(-1) if i < length - 1 else torch.full_like(token, self.eos_id)
+            if i == length - 1:
+                token = torch.full_like(token, self.eos_id)
+            elif temperature is not None:
+                token = torch.multinomial(torch.softmax(step / temperature, -1), 1, generator=generator).squeeze(-1)
+            else:
+                token = step.argmax(-1)
             token = token.masked_fill(done, self.pad_id)
             tokens[:, i] = token
+            if budget is not None:
+                used = used + budget.class_lengths[token]
             done |= token == self.eos_id
             if bool(done.all()):
                 break

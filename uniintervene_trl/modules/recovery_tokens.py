@@ -6,7 +6,8 @@ teacher-forcing input is ``BOS t_0 ... t_{L-2}`` (:func:`teacher_forcing_inputs`
 ``V = tokenizer.pad_id`` (:func:`recovery_vocab_size`) the rows equal
 :meth:`~uniintervene_trl.tokenizers.fast.FASTTokenizer.pad`'s (except for an over-long
 sequence, which we truncate keeping its EOS); :func:`tokenize_chunks` encodes action chunks
-straight into target rows.
+straight into target rows. :class:`CoefficientBudget` masks a decoder's logits so that every
+decoded row holds exactly ``H * D`` coefficients (valid by construction).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 
 __all__ = [
+    "CoefficientBudget",
     "pad_token_sequences",
     "recovery_vocab_size",
     "special_token_ids",
@@ -162,3 +164,87 @@ def tokenize_chunks(tokenizer: Any, chunks: Any, vocab_size: int | None = None, 
     """
     v = recovery_vocab_size(tokenizer) if vocab_size is None else int(vocab_size)
     return pad_token_sequences(tokenizer.encode(chunks), v, max_len)
+
+
+class CoefficientBudget:
+    """Decoding constraint: every row decodes to exactly ``total = H * D`` coefficients (valid by construction).
+
+    Each content id ``c`` of a BPE tokenizer decodes to ``lengths[c]`` quantized coefficients
+    (:attr:`~uniintervene_trl.tokenizers.fast.FASTTokenizer.token_lengths`). At each position
+    :meth:`mask` leaves a content id open only if its coefficients still fit and the rest can
+    still be written in the positions left before a final EOS (``min_tokens``, the fewest tokens
+    that sum to a count, by dynamic programming over the lengths the vocabulary has), and opens EOS
+    only once exactly ``total`` coefficients are written. PAD, BOS and the head's ids beyond the
+    tokenizer's vocabulary are always closed. So a greedy or sampled decode under this mask always
+    ends at ``total`` coefficients with its EOS.
+
+    Args:
+        lengths: coefficients per content id ``[V_tok]`` (all >= 1).
+        total: coefficients of a chunk, ``H * D``.
+        vocab_size: the head's BPE vocabulary ``V >= V_tok`` (PAD ``= V``, BOS, EOS after it).
+
+    Examples:
+        >>> budget = CoefficientBudget([1, 2, 3], total=5, vocab_size=4)
+        >>> budget.min_tokens.tolist()          # fewest tokens summing to 0..5 coefficients
+        [0, 1, 1, 1, 2, 2]
+        >>> used = torch.tensor([0, 5])
+        >>> budget.allowed(used, position=0, length=4).int().tolist()   # ids 0..3, PAD, BOS, EOS
+        [[1, 1, 1, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0, 1]]
+        >>> budget.allowed(torch.tensor([0]), position=2, length=4).int().tolist()  # 1 slot + EOS left
+        [[0, 0, 0, 0, 0, 0, 0]]
+    """
+
+    def __init__(self, lengths: Sequence[int] | np.ndarray | torch.Tensor, total: int, vocab_size: int):
+        lengths = torch.as_tensor(np.asarray(lengths, dtype=np.int64))
+        v = int(vocab_size)
+        if lengths.ndim != 1 or lengths.numel() == 0 or bool((lengths < 1).any()):
+            raise ValueError("lengths must be a non-empty 1-D table of coefficient counts >= 1 per token id")
+        if lengths.numel() > v:
+            raise ValueError(f"the tokenizer's {lengths.numel()} ids exceed the head's vocab_size {v}")
+        if total < 1:
+            raise ValueError(f"total must be positive, got {total}")
+        self.total, self.vocab_size = int(total), v
+        pad, bos, eos = special_token_ids(v)
+        #: coefficients per head class ``[V + 3]``; ids without a token and the specials write none
+        self.class_lengths = torch.zeros(v + 3, dtype=torch.long)
+        self.class_lengths[: lengths.numel()] = lengths
+        self.content = torch.zeros(v + 3, dtype=torch.bool)
+        self.content[: lengths.numel()] = True
+        self.eos_id = eos
+        inf = self.total + 1  # more tokens than any row can hold: unreachable
+        best = [0] + [inf] * self.total
+        sizes = sorted(set(lengths.tolist()))
+        for r in range(1, self.total + 1):
+            best[r] = min((best[r - k] + 1 for k in sizes if k <= r), default=inf)
+        #: the fewest tokens whose coefficients sum to ``r``, for ``r = 0 .. total`` (``total + 1``: impossible)
+        self.min_tokens = torch.tensor(best, dtype=torch.long)
+
+    def positions_needed(self) -> int:
+        """Positions the shortest valid row takes, EOS included (``min_tokens[total] + 1``)."""
+        return int(self.min_tokens[self.total]) + 1
+
+    def to(self, device: torch.device | str) -> CoefficientBudget:
+        """Move the tables to ``device`` (in place); returns ``self``."""
+        self.class_lengths = self.class_lengths.to(device)
+        self.content = self.content.to(device)
+        self.min_tokens = self.min_tokens.to(device)
+        return self
+
+    def allowed(self, used: torch.Tensor, position: int, length: int) -> torch.Tensor:
+        """Which classes ``[N, V + 3]`` rows that have written ``used`` ``[N]`` coefficients may emit at ``position``.
+
+        ``length`` is the number of positions of a row (EOS included); ``position`` counts from 0.
+        """
+        rest = self.total - used.unsqueeze(-1) - self.class_lengths          # [N, C] left after this class
+        fits = self.content & (rest >= 0)
+        after = length - position - 1                                        # positions after this one
+        need = self.min_tokens[rest.clamp(0, self.total)] + 1                # the rest and the final EOS
+        ok = fits & (need <= after)
+        ok[:, self.eos_id] = used == self.total
+        return ok
+
+    def mask(self, used: torch.Tensor, position: int, length: int, dtype: torch.dtype = torch.float32
+             ) -> torch.Tensor:
+        """:meth:`allowed` as additive logits: 0 where open, ``-inf`` where closed."""
+        ok = self.allowed(used, position, length)
+        return torch.zeros(ok.shape, dtype=dtype, device=ok.device).masked_fill_(~ok, float("-inf"))

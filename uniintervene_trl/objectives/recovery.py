@@ -1,10 +1,13 @@
-"""The recovery-policy loss (Eq. 8).
+"""The recovery-policy loss (Eq. 8, and its continuous-head counterparts).
 
 Eq. (8) of the paper, ``L_rec = - sum_i log pi_rec(a_i | o_t, g_t, l, a_{<i})``, is the
 per-token cross-entropy of the FAST tokens of the recovery chunk under teacher forcing.
 :class:`RecoveryLoss` averages it over the target positions that are not PAD (the content
 tokens and the EOS that ends each sequence; the sum of Eq. 8 up to a constant factor) and
 reports the (detached) token and sequence accuracies of the greedy (BOS/PAD-masked) argmax.
+For a policy with a continuous head it is that head's loss on the raw target chunk instead:
+the L1 distance of the regressed chunk (``head="l1"``, ACT) or the flow-matching velocity MSE
+(``head="flow"``, pi0), both in the policy's normalized action units.
 
 The training loop and the evaluation are in :mod:`uniintervene_trl.trainers.recovery`.
 """
@@ -19,6 +22,7 @@ import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
 
 from .._keys import (
+    ACTION_CHUNK_KEY,
     GOAL_KEY,
     GOAL_OBSERVATION_KEY,
     GOAL_STATE_KEY,
@@ -36,7 +40,7 @@ logger = logging.getLogger(__name__)
 
 
 class RecoveryLoss(KeyedLossModule):
-    """Per-token cross-entropy of the recovery policy's FAST tokens (Eq. 8), teacher-forced.
+    """Per-token cross-entropy of the recovery policy's FAST tokens (Eq. 8), teacher-forced; or its chunk head's loss.
 
     Reads the observation, the goal (unless the policy has ``goal=False``), the instruction
     embedding (unless ``instruction_dim = 0``) and the target token rows ``[..., L]``
@@ -46,6 +50,10 @@ class RecoveryLoss(KeyedLossModule):
     * ``loss_recovery``: mean cross-entropy over the non-PAD target positions (EOS included);
     * ``token_accuracy``: fraction of those positions whose BOS/PAD-masked argmax is right;
     * ``sequence_accuracy``: fraction of rows with every such position right (if enabled).
+
+    With a continuous head (``policy.config.head`` ``"l1"`` / ``"flow"``) it reads the raw
+    target chunk ``[..., H, D]`` (key ``chunk``) instead of the tokens and returns
+    ``loss_recovery`` only (:meth:`RecoveryPolicy.chunk_loss`).
 
     The keys it reads are configurable with :meth:`set_keys` (see :class:`_AcceptedKeys`).
 
@@ -87,6 +95,8 @@ class RecoveryLoss(KeyedLossModule):
                 ``"instruction_embedding"``.
             tokens (NestedKey): the target token rows ``[..., L]`` int64. Defaults to
                 ``"recovery_tokens"``.
+            chunk (NestedKey): the raw target chunk ``[..., H, D]`` (continuous heads). Defaults
+                to ``"action_chunk"``.
         """
 
         observation: NestedKey = "observation"
@@ -94,6 +104,7 @@ class RecoveryLoss(KeyedLossModule):
         goal_state: NestedKey = GOAL_STATE_KEY
         instruction: NestedKey = INSTRUCTION_EMBEDDING_KEY
         tokens: NestedKey = RECOVERY_TOKENS_KEY
+        chunk: NestedKey = ACTION_CHUNK_KEY
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -105,7 +116,17 @@ class RecoveryLoss(KeyedLossModule):
         self.policy = policy
         self.label_smoothing = float(label_smoothing)
         self.sequence_accuracy = sequence_accuracy
-        self.out_keys = ["loss_recovery", "token_accuracy"] + (["sequence_accuracy"] if sequence_accuracy else [])
+        #: the random generator of the flow head's noise and timesteps (``None``: torch's global one)
+        self.generator: torch.Generator | None = None
+        if policy.config.continuous:
+            self.out_keys = ["loss_recovery"]
+        else:
+            self.out_keys = ["loss_recovery", "token_accuracy"] + (["sequence_accuracy"] if sequence_accuracy else [])
+
+    @property
+    def target_key(self) -> NestedKey:
+        """The key of the targets: the token rows (FAST) or the raw chunk (continuous heads)."""
+        return self.tensor_keys.chunk if self.policy.config.continuous else self.tensor_keys.tokens
 
     def _policy_keys(self) -> list[NestedKey]:
         """The policy's input keys under the configured names (camera keys keep their defaults)."""
@@ -127,11 +148,14 @@ class RecoveryLoss(KeyedLossModule):
         return self.policy.read_inputs(tensordict, self._policy_keys())
 
     def _set_in_keys(self) -> None:
-        self._in_keys = self._policy_keys() + [self.tensor_keys.tokens]
+        self._in_keys = self._policy_keys() + [self.target_key]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """The Eq. 8 loss and accuracies of a batch (see the class docstring)."""
         tk, cfg, pi = self.tensor_keys, self.policy.config, self.policy
+        if cfg.continuous:
+            loss = pi.chunk_loss(*self.policy_inputs(tensordict), tensordict[tk.chunk], generator=self.generator)
+            return TensorDict({"loss_recovery": loss}, [])
         tokens = tensordict[tk.tokens]
         logits = pi(*self.policy_inputs(tensordict), teacher_forcing_inputs(tokens, cfg.vocab_size))
         flat_logits, flat_tokens = logits.reshape(-1, pi.num_classes), tokens.reshape(-1)

@@ -97,6 +97,7 @@ class FASTTokenizer:
         self.n_fit_chunks = 0
         self._tok: Tokenizer | None = None
         self._id_to_str: list[str] = []
+        self._token_lengths = np.zeros(0, dtype=np.int64)
         self._dct = dct_matrix(self.config.horizon)
         self.n_decoded = 0
         self.n_invalid = 0
@@ -285,6 +286,24 @@ class FASTTokenizer:
         for s, i in vocab.items():
             id_to_str[i] = s
         self._tok, self._id_to_str = tok, id_to_str
+        self._token_lengths = np.array([len(s) for s in id_to_str], dtype=np.int64)
+
+    @property
+    def token_lengths(self) -> np.ndarray:
+        """Coefficients each token id decodes to, ``[vocab_size]`` int64 (its merged string's length).
+
+        The table a decoder needs to emit exactly ``H * D`` coefficients (valid by construction,
+        :class:`~uniintervene_trl.modules.recovery_tokens.CoefficientBudget`); built at :meth:`fit`,
+        saved with the tokenizer and checked against the BPE model at :meth:`load`.
+
+        Examples:
+            >>> tok = FASTTokenizer().fit(np.random.default_rng(0).normal(0, 0.3, (100, 8, 7)))
+            >>> lengths = tok.token_lengths
+            >>> lengths.shape == (tok.vocab_size,), int(lengths.min()), int(lengths[tok.encode(np.zeros((8, 7)))[0]].sum())
+            (True, 1, 56)
+        """
+        self._tokenizer()
+        return self._token_lengths.copy()
 
     # ------------------------------------------------------------------ encode / decode
     def encode(self, chunks: Any) -> list[list[int]]:
@@ -423,6 +442,7 @@ class FASTTokenizer:
             "q01": [float(v) for v in self.q01], "q99": [float(v) for v in self.q99],
             "min_token": int(self.min_token), "max_token": int(self.max_token),
             "vocab_size": self.vocab_size, "n_fit_chunks": self.n_fit_chunks, "meta": self.meta,
+            "token_lengths": self._token_lengths.tolist(),
         }
 
     def save(self, path: str) -> str:
@@ -493,4 +513,8 @@ class FASTTokenizer:
         if missing or tok.get_vocab_size() != state.get("vocab_size"):
             raise ValueError(f"FAST tokenizer {tok_file!r} does not match {cfg_file!r} "
                              f"({len(missing)} alphabet symbols missing)")
+        stored = state.get("token_lengths")  # absent in files written before the table existed
+        if stored is not None and list(stored) != obj._token_lengths.tolist():
+            raise ValueError(f"FAST tokenizer {tok_file!r} does not match {cfg_file!r}: its tokens' coefficient "
+                             "counts differ from the stored token_lengths")
         return obj

@@ -36,10 +36,31 @@ def _iterate(td: TensorDictBase, batch_size: int, generator: torch.Generator | N
         yield td[order[start:start + batch_size]]
 
 
+def _weight(loss_fn: RecoveryLoss, batch: TensorDictBase) -> int:
+    """How much a batch's mean loss counts: its target tokens (FAST), or its rows (continuous heads)."""
+    if loss_fn.policy.config.continuous:
+        return batch.shape[0]
+    return int((batch[loss_fn.tensor_keys.tokens] != loss_fn.policy.pad_id).sum())
+
+
 @torch.no_grad()
-def _evaluate(loss_fn: RecoveryLoss, td: TensorDictBase, batch_size: int) -> dict[str, float]:
-    """Mean loss / accuracies over ``td``, weighted by target tokens (accuracy of rows by rows)."""
+def _evaluate(loss_fn: RecoveryLoss, td: TensorDictBase, batch_size: int, seed: int = 0) -> dict[str, float]:
+    """Mean loss / accuracies over ``td``, weighted by target tokens (accuracy of rows by rows).
+
+    A continuous head's loss is weighted by rows; the flow head's noise and timesteps come from a
+    generator seeded with ``seed``, so the same weights give the same validation loss.
+    """
     loss_fn.policy.eval()
+    if loss_fn.policy.config.continuous:
+        generator, loss_fn.generator = loss_fn.generator, torch.Generator().manual_seed(seed)
+        try:
+            total, rows = 0.0, 0
+            for batch in _iterate(td, batch_size):
+                total += float(loss_fn(batch)["loss_recovery"]) * batch.shape[0]
+                rows += batch.shape[0]
+        finally:
+            loss_fn.generator = generator
+        return {"loss": total / max(rows, 1), "token_accuracy": math.nan, "sequence_accuracy": math.nan}
     pad = loss_fn.policy.pad_id
     sums = {"loss": 0.0, "token_accuracy": 0.0, "sequence_accuracy": 0.0}
     tokens_seen, rows_seen = 0, 0
@@ -60,39 +81,57 @@ def _evaluate(loss_fn: RecoveryLoss, td: TensorDictBase, batch_size: int) -> dic
 @torch.no_grad()
 def evaluate_recovery_policy(policy: RecoveryPolicy, tokenizer: Any, td: TensorDictBase, *, batch_size: int = 256,
                              keys: Mapping[str, NestedKey] | None = None,
-                             chunk_key: NestedKey | None = "action_chunk") -> dict[str, float]:
+                             chunk_key: NestedKey | None = "action_chunk", constrained: bool = True,
+                             seed: int = 0) -> dict[str, float]:
     """Teacher-forced and greedy-decoding quality of ``pi_rec`` on examples ``td`` (batch ``[N]``).
 
     Args:
         policy: the recovery policy.
-        tokenizer: the fitted tokenizer (decodes the greedy tokens, see :class:`RecoveryActor`).
+        tokenizer: the fitted tokenizer (decodes the greedy tokens, see :class:`RecoveryActor`;
+            ``None`` for a continuous head).
         td: examples with the :class:`RecoveryLoss` keys (default names or ``keys``).
         batch_size: evaluation minibatch size.
         keys: :meth:`RecoveryLoss.set_keys` arguments.
         chunk_key: the raw target chunks ``[N, H, D]``, if ``td`` has them (for ``chunk_rmse``).
+        constrained: decode with the tokenizer's coefficient budget, as :class:`RecoveryActor`
+            does by default (valid by construction); ``False``: plain greedy decoding.
+        seed: seed of the flow head's noise.
 
     Returns:
-        ``loss``, ``token_accuracy``, ``sequence_accuracy`` (teacher-forced, Eq. 8),
-        ``greedy_exact`` (fraction of greedy token rows equal to the target rows),
-        ``valid_rate`` (fraction of greedy rows that decode to a well-formed chunk),
-        ``chunk_rmse`` (RMSE of the decoded greedy chunks against ``chunk_key`` over the
-        finite decoded rows; ``nan`` without ``chunk_key`` in ``td``) and ``examples``.
+        ``loss``, ``token_accuracy``, ``sequence_accuracy`` (teacher-forced, Eq. 8; ``nan``
+        for a continuous head), ``greedy_exact`` (fraction of greedy token rows equal to the
+        target rows; ``nan`` for a continuous head), ``valid_rate`` (fraction of chunks that
+        are well-formed), ``unconstrained_valid_rate`` (FAST: the same without the budget),
+        ``chunk_rmse`` (RMSE of the chunks against ``chunk_key`` over the finite rows; ``nan``
+        without ``chunk_key`` in ``td``) and ``examples``.
     """
     loss_fn = RecoveryLoss(policy)
     if keys:
         loss_fn.set_keys(**keys)
     tk = loss_fn.tensor_keys
+    continuous = policy.config.continuous
+    if continuous:
+        chunk_key = tk.chunk if chunk_key is None else chunk_key
     has_chunks = chunk_key is not None and chunk_key in td.keys(True)
-    td = td.select(*loss_fn.in_keys, *([chunk_key] if has_chunks else []))
+    td = td.select(*loss_fn.in_keys, *([chunk_key] if has_chunks and chunk_key not in loss_fn.in_keys else []))
     was_training = policy.training
-    metrics: dict[str, float] = dict(_evaluate(loss_fn, td, batch_size))
-    actor = RecoveryActor(policy, tokenizer)
-    exact = valid = sq_err = 0.0
+    metrics: dict[str, float] = dict(_evaluate(loss_fn, td, batch_size, seed))
+    actor = RecoveryActor(policy, tokenizer, constrained=constrained)
+    plain = None if continuous or actor.budget is None else RecoveryActor(policy, tokenizer, constrained=False)
+    exact = valid = plain_valid = sq_err = 0.0
     n_err = 0
+    generator = torch.Generator().manual_seed(seed)
     for batch in _iterate(td, batch_size):
-        tokens = policy.generate(*loss_fn.policy_inputs(batch))
-        exact += float((tokens == batch[tk.tokens]).all(-1).sum())
-        chunk, ok = actor.decode_tokens(tokens)
+        inputs = loss_fn.policy_inputs(batch)
+        if continuous:
+            chunk = policy.predict_chunk(*inputs, generator=generator).float()
+            ok = torch.isfinite(chunk).flatten(1).all(-1)
+        else:
+            tokens = policy.generate(*inputs, budget=actor.budget)
+            exact += float((tokens == batch[tk.tokens]).all(-1).sum())
+            chunk, ok = actor.decode_tokens(tokens)
+            if plain is not None:
+                plain_valid += float(plain.decode_tokens(policy.generate(*inputs))[1].sum())
         valid += float(ok.sum())
         if has_chunks:
             err = (chunk - batch[chunk_key].to(chunk.dtype)).pow(2)
@@ -100,7 +139,8 @@ def evaluate_recovery_policy(policy: RecoveryPolicy, tokenizer: Any, td: TensorD
             sq_err += float(err[finite].sum())
             n_err += int(err[finite].numel())
     n = max(td.shape[0], 1)
-    metrics.update(greedy_exact=exact / n, valid_rate=valid / n,
+    metrics.update(greedy_exact=math.nan if continuous else exact / n, valid_rate=valid / n,
+                   unconstrained_valid_rate=plain_valid / n if plain is not None else valid / n,
                    chunk_rmse=math.sqrt(sq_err / n_err) if n_err else math.nan, examples=float(td.shape[0]))
     policy.train(was_training)
     return metrics
@@ -113,6 +153,10 @@ def train_recovery_policy(td_train: TensorDictBase, td_val: TensorDictBase | Non
                           keys: Mapping[str, NestedKey] | None = None, keep_best: bool = True,
                           device: str | torch.device = "cpu") -> tuple[RecoveryPolicy, list[dict]]:
     """Behaviour-clone ``pi_rec`` on (observation, goal, instruction, tokens) examples (Eq. 8).
+
+    With a continuous head (``policy_config.head`` ``"l1"`` / ``"flow"``) the examples hold the
+    raw target chunks (``action_chunk``) instead of tokens, the action standardization is fitted
+    on them too, and losses are averaged over rows.
 
     AdamW (paper: head LR 1e-4, 30 epochs) over shuffled minibatches of ``td_train``; the
     observation / goal standardizations are the per-dimension mean / std of ``td_train``.
@@ -165,6 +209,13 @@ def train_recovery_policy(td_train: TensorDictBase, td_val: TensorDictBase | Non
 
     def prepare(td: TensorDictBase) -> TensorDictBase:
         td = td.select(*loss_fn.in_keys).to(device)
+        if policy_config.continuous:
+            chunk = td[tk.chunk]
+            h, d = policy_config.horizon, policy_config.action_dim
+            if chunk.ndim != 3 or tuple(chunk.shape[1:]) != (h, d) or not bool(torch.isfinite(chunk).all()):
+                raise ValueError(f"target chunks ({tk.chunk!r}) must be finite [N, {h}, {d}], got "
+                                 f"{tuple(chunk.shape)}")
+            return td
         tokens = td[tk.tokens]
         if tokens.dtype != torch.long or tokens.ndim != 2 or tokens.shape[-1] > policy_config.max_len:
             raise ValueError(f"tokens must be int64 [N, L<= {policy_config.max_len}], got {tokens.dtype} "
@@ -178,7 +229,8 @@ def train_recovery_policy(td_train: TensorDictBase, td_val: TensorDictBase | Non
     val = prepare(td_val) if td_val is not None else None
     policy.fit_normalization(train[tk.observation],
                              train[tk.goal_observation] if policy_config.goal else None,
-                             train[tk.goal_state] if policy_config.goal else None)
+                             train[tk.goal_state] if policy_config.goal else None,
+                             actions=train[tk.chunk] if policy_config.continuous else None)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=weight_decay)
     history: list[dict] = []
     best_loss, best_state = math.inf, None
@@ -193,9 +245,9 @@ def train_recovery_policy(td_train: TensorDictBase, td_val: TensorDictBase | Non
             if grad_clip is not None:
                 torch.nn.utils.clip_grad_norm_(policy.parameters(), grad_clip)
             optimizer.step()
-            n_tok = int((batch[tk.tokens] != policy.pad_id).sum())
+            n_tok = _weight(loss_fn, batch)
             loss_sum += float(out["loss_recovery"].detach()) * n_tok
-            acc_sum += float(out["token_accuracy"]) * n_tok
+            acc_sum += float(out["token_accuracy"]) * n_tok if "token_accuracy" in out.keys() else math.nan
             tok_sum += n_tok
         row: dict[str, float] = {"epoch": epoch, "train_loss": loss_sum / max(tok_sum, 1),
                                  "train_token_accuracy": acc_sum / max(tok_sum, 1)}
