@@ -17,8 +17,14 @@ the proxy value). Then:
    rises by >= 0.2 with no unsafe step, against doing nothing (``zero``), the logged actions
    (``logged``), the ``goal=False`` policy (``no_goal``) and, for scale, the scripted expert
    closed-loop (``expert``, privileged);
-4. the task's record in ``docs/results/recovery.json`` gets the tokenizer, policy and rate
-   fields (``recipes/make_table.py --recovery`` renders them).
+4. the task's record of this head in ``docs/results/recovery.json`` gets the tokenizer, policy
+   and rate fields (``recipes/make_table.py --recovery`` renders them).
+
+``--head`` picks the chunk head (``RecoveryPolicyConfig.head``): ``fast`` (the paper's FAST
+tokens, decoded under the tokenizer's coefficient budget so every chunk is valid;
+``--unconstrained`` for the plain greedy decode), ``l1`` (a direct chunk regression, ACT's L1
+loss) or ``flow`` (flow matching, pi0). The continuous heads skip step 1 (no tokenizer) and
+train on the segments' raw chunks.
 
 ``--encoder NAME --encoder-kwargs JSON`` put a registry encoder
 (:func:`~uniintervene_trl.modules.backbones.make_obs_encoder`) in front of both policies'
@@ -44,7 +50,12 @@ import torch  # noqa: E402
 import ur7e_envs  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
-from uniintervene_trl._keys import INSTRUCTION_EMBEDDING_KEY  # noqa: E402
+from uniintervene_trl._keys import (  # noqa: E402
+    ACTION_CHUNK_KEY,
+    INSTRUCTION_EMBEDDING_KEY,
+    RECOVERY_HEADS,
+    RECOVERY_TOKENS_KEY,
+)
 from uniintervene_trl.data import RolloutDataset  # noqa: E402
 from uniintervene_trl.modules.recovery import (  # noqa: E402
     RecoveryActor,
@@ -56,7 +67,7 @@ from uniintervene_trl.modules.recovery import (  # noqa: E402
 from uniintervene_trl.modules.value import InstructionEmbedding, load_proxy_value  # noqa: E402
 from uniintervene_trl.recovery import load_recovery_memory, score_episodes  # noqa: E402
 from uniintervene_trl.recovery.evaluation import failure_states, recovery_rates, run_recovery_trials  # noqa: E402
-from uniintervene_trl.results import DEFAULT_RECOVERY_RESULTS, upsert_recovery_result  # noqa: E402
+from uniintervene_trl.results import DEFAULT_RECOVERY_RESULTS, git_commit, upsert_recovery_result  # noqa: E402
 from uniintervene_trl.tokenizers import FASTConfig, FASTTokenizer, action_chunks, tokenizer_report  # noqa: E402
 from uniintervene_trl.trainers.recovery import evaluate_recovery_policy, train_recovery_policy  # noqa: E402
 
@@ -71,12 +82,15 @@ def _chunks(dataset: RolloutDataset, split: str, horizon: int) -> np.ndarray:
     return np.concatenate(out, 0) if out else np.zeros((0, horizon, 7))
 
 
-def _with_tokens(seg: TensorDict, tok: FASTTokenizer, vocab: int, max_len: int, instruction: torch.Tensor
-                 ) -> tuple[TensorDict, float]:
+def _with_targets(seg: TensorDict, tok: FASTTokenizer | None, vocab: int, max_len: int, instruction: torch.Tensor
+                  ) -> tuple[TensorDict, float]:
+    """The segments with the instruction and, for the token head (``tok``), the target token rows."""
     seg = seg.to_tensordict() if hasattr(seg, "to_tensordict") else seg
-    tokens, truncated = tokenize_chunks(tok, seg["action_chunk"].numpy(), vocab, max_len)
-    seg.set("recovery_tokens", tokens)
     seg.set(INSTRUCTION_EMBEDDING_KEY, instruction.expand(seg.shape[0], -1).clone())
+    if tok is None:
+        return seg, 0.0
+    tokens, truncated = tokenize_chunks(tok, seg[ACTION_CHUNK_KEY].numpy(), vocab, max_len)
+    seg.set(RECOVERY_TOKENS_KEY, tokens)
     return seg, float(np.asarray(truncated, dtype=float).mean()) if len(truncated) else 0.0
 
 
@@ -91,6 +105,13 @@ def main() -> None:
     p.add_argument("--max-len", type=int, default=32, help="token positions per chunk, EOS included")
     p.add_argument("--vocab-size", type=int, default=1024, help="FAST BPE vocabulary (paper default 1024)")
     p.add_argument("--dropout", type=float, default=0.0, help="dropout of the policy's Transformer layers")
+    p.add_argument("--head", default="fast", choices=list(RECOVERY_HEADS),
+                   help="chunk head: FAST tokens (paper), l1 chunk regression (ACT) or flow matching (pi0)")
+    p.add_argument("--head-hidden", type=int, nargs="+", default=[256, 256],
+                   help="hidden widths of a continuous head's MLP")
+    p.add_argument("--flow-steps", type=int, default=10, help="Euler steps of the flow head at inference (pi0: 10)")
+    p.add_argument("--unconstrained", action="store_true",
+                   help="FAST: decode without the coefficient budget (invalid decodes fall back to pad_truncate)")
     p.add_argument("--goal-source", default="hindsight", choices=["hindsight", "retrieved"],
                    help="the goal a training segment is conditioned on: its own o_{t+L} (the paper's BC pairs) or "
                         "the memory's top-1 goal from another episode (what the policy sees when deployed)")
@@ -128,21 +149,23 @@ def main() -> None:
     instruction_text = ds.instructions.get(args.task, "")
     instruction = InstructionEmbedding(INSTRUCTION_DIM)([instruction_text])[0]
 
-    # 1. FAST on the train split's chunks, reported on the test split's
+    # 1. FAST on the train split's chunks, reported on the test split's (the token head only)
     fast_cfg = FASTConfig(max_len=args.max_len, vocab_size=args.vocab_size)
     train_chunks, test_chunks = _chunks(ds, "train", fast_cfg.horizon), _chunks(ds, "test", fast_cfg.horizon)
-    tok = FASTTokenizer(fast_cfg).fit(train_chunks, meta={"task": args.task})
-    tok.save(os.path.join(args.out, "tokenizer"))
-    tok_report = tokenizer_report(tok, test_chunks)
-    logger.info("FAST: %d train / %d test chunks, vocab %d, RMSE %.4f, %.1f tokens per chunk",
-                len(train_chunks), len(test_chunks), tok.vocab_size, tok_report["rmse"], tok_report["tokens_per_chunk"])
+    tok, tok_report, vocab = None, {}, args.vocab_size
+    if args.head == "fast":
+        tok = FASTTokenizer(fast_cfg).fit(train_chunks, meta={"task": args.task})
+        tok.save(os.path.join(args.out, "tokenizer"))
+        tok_report = tokenizer_report(tok, test_chunks)
+        logger.info("FAST: %d train / %d test chunks, vocab %d, RMSE %.4f, %.1f tokens per chunk", len(train_chunks),
+                    len(test_chunks), tok.vocab_size, tok_report["rmse"], tok_report["tokens_per_chunk"])
+        vocab = recovery_vocab_size(tok)
 
     # 2. pi_rec and its w/o-goal ablation on every candidate segment
-    vocab = recovery_vocab_size(tok)
-    seg_train, trunc_train = _with_tokens(TensorDict.load_memmap(os.path.join(args.memory, "segments_train")),
-                                          tok, vocab, args.max_len, instruction)
-    seg_val, trunc_val = _with_tokens(TensorDict.load_memmap(os.path.join(args.memory, "segments_val")),
-                                      tok, vocab, args.max_len, instruction)
+    seg_train, trunc_train = _with_targets(TensorDict.load_memmap(os.path.join(args.memory, "segments_train")),
+                                           tok, vocab, args.max_len, instruction)
+    seg_val, trunc_val = _with_targets(TensorDict.load_memmap(os.path.join(args.memory, "segments_val")),
+                                       tok, vocab, args.max_len, instruction)
     if args.goal_source == "retrieved":
         goal_memory = load_recovery_memory(os.path.join(args.memory, "memory"), net.encoder, task=args.task)
         for seg in (seg_train, seg_val):
@@ -157,16 +180,18 @@ def main() -> None:
         cfg = RecoveryPolicyConfig(obs_dim=obs_dim, goal_obs_dim=obs_dim if goal else 0,
                                    goal_state_dim=seg_train["recovery_goal", "state"].shape[-1] if goal else 0,
                                    instruction_dim=INSTRUCTION_DIM, vocab_size=vocab, max_len=args.max_len, goal=goal,
-                                   dropout=args.dropout, encoder=args.encoder, encoder_kwargs=args.encoder_kwargs)
+                                   dropout=args.dropout, encoder=args.encoder, encoder_kwargs=args.encoder_kwargs,
+                                   head=args.head, head_hidden=tuple(args.head_hidden), flow_steps=args.flow_steps)
         policy, history = train_recovery_policy(seg_train, seg_val if seg_val.shape[0] else None, cfg,
                                                 epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                                                 seed=args.seed)
         save_recovery_policy(policy, os.path.join(args.out, f"policy_{name}"),
                              {"task": args.task, "memory": os.path.normpath(args.memory), "epochs": args.epochs,
-                              "goal_source": args.goal_source})
+                              "goal_source": args.goal_source, "head": args.head})
         policies[name] = policy
         histories[name] = history
-        evals[name] = evaluate_recovery_policy(policy, tok, seg_val) if seg_val.shape[0] else {}
+        evals[name] = (evaluate_recovery_policy(policy, tok, seg_val, constrained=not args.unconstrained, seed=args.seed)
+                       if seg_val.shape[0] else {})
         logger.info("pi_rec %s: %s", name, evals[name])
 
     # 3. recovery rate from held-out failure states
@@ -174,11 +199,16 @@ def main() -> None:
     env = ur7e_envs.make(args.task, obs_mode="state")
     test_eps = score_episodes(net, ds, "test")
     states = failure_states(env, ds, test_eps, max_states=args.states, horizon=args.chunks * 8, seed=args.seed)
-    actors = {name: RecoveryActor(pol.eval(), tok) for name, pol in policies.items()}
+    actors = {name: RecoveryActor(pol.eval(), tok, constrained=not args.unconstrained) for name, pol in policies.items()}
+
+    decoded = {"chunks": 0, "valid": 0}  # the chunks the trials ran, and how many decoded well-formed
 
     def with_goal(td):
         memory.retrieve(td)
-        return actors["goal"](td)["recovery_chunk"].numpy()
+        td = actors["goal"](td)
+        decoded["chunks"] += int(td["recovery_chunk_valid"].numel())
+        decoded["valid"] += int(td["recovery_chunk_valid"].sum())
+        return td["recovery_chunk"].numpy()
 
     def without_goal(td):
         return actors["no_goal"](td)["recovery_chunk"].numpy()
@@ -198,23 +228,32 @@ def main() -> None:
               "history": histories, "recovery": rates, "seconds": time.perf_counter() - t0, "args": vars(args)}
     with open(os.path.join(args.out, "report.json"), "w") as f:
         json.dump(report, f, indent=1, default=float)
-    print(f"{args.task}: FAST RMSE {tok_report['rmse']:.4f}, {tok_report['tokens_per_chunk']:.1f} tokens/chunk | "
-          f"pi_rec token acc {evals['goal'].get('token_accuracy', float('nan')):.3f} | recovery "
+    trial_valid = decoded["valid"] / decoded["chunks"] if decoded["chunks"] else None
+    fast = (f"FAST RMSE {tok_report['rmse']:.4f}, {tok_report['tokens_per_chunk']:.1f} tokens/chunk, token acc "
+            f"{evals['goal'].get('token_accuracy', float('nan')):.3f} | " if tok is not None else "")
+    print(f"{args.task} [{args.head}]: {fast}chunk RMSE {evals['goal'].get('chunk_rmse', float('nan')):.3f}, valid "
+          f"{evals['goal'].get('valid_rate', float('nan')):.2f} | recovery "
           + ", ".join(f"{k} {v['rate']:.2f}" for k, v in rates.items()) + f" ({len(states)} states)")
     if args.results:
+        tok_fields = {"tokenizer_rmse": tok_report["rmse"], "tokenizer_rmse_raw": tok_report["rmse_raw"],
+                      "tokens_per_chunk": tok_report["tokens_per_chunk"], "tokenizer_vocab": tok.vocab_size,
+                      "token_accuracy": evals["goal"].get("token_accuracy"),
+                      "greedy_exact": evals["goal"].get("greedy_exact"),
+                      "unconstrained_valid_rate": evals["goal"].get("unconstrained_valid_rate"),
+                      "no_goal_token_accuracy": evals["no_goal"].get("token_accuracy")} if tok is not None else {}
         upsert_recovery_result(args.results, args.task, {
-            "tokenizer_rmse": tok_report["rmse"], "tokenizer_rmse_raw": tok_report["rmse_raw"],
-            "tokens_per_chunk": tok_report["tokens_per_chunk"], "tokenizer_vocab": tok.vocab_size,
-            "token_accuracy": evals["goal"].get("token_accuracy"), "chunk_rmse_raw": evals["goal"].get("chunk_rmse"),
-            "greedy_exact": evals["goal"].get("greedy_exact"), "valid_rate": evals["goal"].get("valid_rate"),
-            "no_goal_token_accuracy": evals["no_goal"].get("token_accuracy"),
+            **tok_fields, "chunk_rmse_raw": evals["goal"].get("chunk_rmse"),
+            "valid_rate": evals["goal"].get("valid_rate", trial_valid), "trial_valid_rate": trial_valid,
+            "val_loss": evals["goal"].get("loss"),
             "recovery_rate": rates["recovery"]["rate"], "recovery_states": rates["recovery"]["states"],
             "recovery_unsafe": rates["recovery"]["unsafe"],
             "baselines": {k: rates[k]["rate"] for k in ("zero", "logged", "no_goal")},
             "expert_rate": rates["expert"]["rate"], "segments_train": seg_train.shape[0],
             "goal_source": args.goal_source, "recovery_config": {k: getattr(args, k) for k in (
-                "epochs", "lr", "max_len", "vocab_size", "dropout", "goal_source", "chunks", "min_rise")},
-        })
+                "epochs", "lr", "max_len", "vocab_size", "dropout", "goal_source", "chunks", "min_rise", "head",
+                "head_hidden", "flow_steps", "unconstrained", "states", "seed")},
+            "memory": os.path.normpath(args.memory), "commit": git_commit(),
+        }, head=args.head)
 
 
 if __name__ == "__main__":

@@ -273,8 +273,9 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
         actor = ExpertChunk(config.chunk_size)
     else:
         rec_dir = _require(config.path("recovery", task), "recovery policy", "recipes/train_recovery.py")
-        tokenizer = FASTTokenizer.load(os.path.join(rec_dir, "tokenizer"))
         policy, _ = load_recovery_policy(os.path.join(rec_dir, "policy_goal" if config.goal else "policy_no_goal"))
+        # the FAST head decodes with its tokenizer (under its coefficient budget); l1 / flow heads need none
+        tokenizer = None if policy.config.continuous else FASTTokenizer.load(os.path.join(rec_dir, "tokenizer"))
         actor = RecoveryActor(policy.eval(), tokenizer)
         if policy.config.instruction_dim:
             actor = _WithConstants(actor, {INSTRUCTION_EMBEDDING_KEY: instruction_embedding(
