@@ -106,6 +106,14 @@ class OperatorConfig:
         max_deflection: the operator's deflection is clipped to ``[-max_deflection,
             max_deflection]``.
         seed: base seed of the operator's noise (combined with the env's reset seed).
+        pause_during_agentic: the stagnation clock does not run while an agentic recovery chunk
+            executes (a person watching the arm gives a chunk its 0.8 s); the wrapper learns
+            which steps are agentic from :meth:`OperatorWrapper.set_agentic_active`. Unsafe
+            steps and regression still trigger a takeover. ``False`` (default): the clock
+            runs on every step, as for every method so far.
+        agentic_grace: with ``pause_during_agentic``, at most this many agentic steps pause the
+            clock between two progress rises (default 8, one chunk of 0.8 s): a person gives a
+            chunk its time, not an endless run of chunks that never move the task.
     """
 
     patience: int = 20
@@ -123,11 +131,15 @@ class OperatorConfig:
     dead_zone: float = 0.02
     max_deflection: float = 1.0
     seed: int = 0
+    pause_during_agentic: bool = False
+    agentic_grace: int = 8
 
     def __post_init__(self):
         for name in ("patience", "repeat_patience", "min_takeover", "max_takeover"):
             if getattr(self, name) < 1:
                 raise ValueError(f"OperatorConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.agentic_grace < 0:
+            raise ValueError(f"OperatorConfig.agentic_grace must be >= 0, got {self.agentic_grace}")
         if self.reaction_delay < 0:
             raise ValueError(f"OperatorConfig.reaction_delay must be >= 0, got {self.reaction_delay}")
         if self.max_handbacks is not None and self.max_handbacks < 0:
@@ -184,6 +196,10 @@ class SimulatedOperator:
         self.gain = 1.0
         self.noise = np.zeros(6)
         self.reason = ""
+        #: whether the step being observed ran an agentic chunk's action (set by the wrapper)
+        self.agentic_active = False
+        #: agentic steps that paused the clock since the last progress rise
+        self.paused_steps = 0
 
     @property
     def intervening(self) -> bool:
@@ -213,7 +229,9 @@ class SimulatedOperator:
             return self.intervening
         # watching or reacting
         if p >= self.reference + cfg.min_progress:
-            self.reference, self.clock = p, 0
+            self.reference, self.clock, self.paused_steps = p, 0, 0
+        elif cfg.pause_during_agentic and self.agentic_active and self.paused_steps < cfg.agentic_grace:
+            self.paused_steps += 1
         else:
             self.clock += 1
         self.best = max(self.best, p)
@@ -253,7 +271,7 @@ class SimulatedOperator:
         self.phase = OperatorPhase.WATCHING
         self.helped = True
         self.handbacks += 1
-        self.reference, self.clock = p, 0
+        self.reference, self.clock, self.paused_steps = p, 0, 0
         self.best = max(self.best, p)
 
     def act(self, expert_action: np.ndarray) -> np.ndarray:
@@ -343,6 +361,15 @@ class OperatorWrapper(InterventionInfoWrapper):
         info["operator_takeovers"] = int(self.operator.takeovers)
         return info
 
+    def set_agentic_active(self, active: bool) -> None:
+        """Tell the operator whether the next step executes an agentic recovery chunk's action.
+
+        The agentic transform calls it before every step; it matters only with
+        ``OperatorConfig.pause_during_agentic`` (the stagnation clock then stands still on those
+        steps). The flag holds for the next :meth:`step` only.
+        """
+        self.operator.agentic_active = bool(active)
+
     def step(self, action):
         policy_action = validate_action(action)
         human = self.operator.intervening
@@ -350,6 +377,7 @@ class OperatorWrapper(InterventionInfoWrapper):
         obs, reward, terminated, truncated, info = self.env.step(executed)
         info = self._tag(info, policy_action, executed, HUMAN if human else POLICY)
         self.operator.observe(info["progress"], bool(info.get("unsafe", False)), bool(info["success"]))
+        self.operator.agentic_active = False
         return obs, reward, terminated, truncated, self._operator_info(info)
 
     def config_dict(self) -> dict[str, Any]:

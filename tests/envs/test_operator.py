@@ -205,3 +205,52 @@ def test_uniform_random_policy_gets_rescued(task):
         eps.append(run_episode(env, seed, policy=lambda obs, rng=rng: rng.uniform(-1.0, 1.0, 7)))
     assert all(e.interventions > 0 for e in eps)
     assert all(e.success for e in eps), [(e.seed, e.success, e.final_progress) for e in eps]
+
+
+def _feed_agentic(op, progresses, agentic):
+    out = []
+    for i, p in enumerate(progresses):
+        op.agentic_active = i in agentic
+        out.append(op.observe(p, False, False))
+    return out
+
+
+def test_pause_during_agentic_stops_the_stagnation_clock_for_one_chunk():
+    base = OperatorConfig(patience=5, reaction_delay=0)
+    chunk = set(range(2, 10))                                     # an 8-step chunk from the 3rd step
+    plain = SimulatedOperator(base)
+    plain.reset(seed=0)
+    assert _feed_agentic(plain, [0.1] * 20, chunk).index(True) == 5    # the default: the clock runs anyway
+    paused = SimulatedOperator(dataclasses.replace(base, pause_during_agentic=True))
+    paused.reset(seed=0)
+    assert _feed_agentic(paused, [0.1] * 20, chunk).index(True) == 5 + 8
+    # the grace is per stall: back-to-back chunks pause the clock for agentic_grace steps only
+    capped = SimulatedOperator(dataclasses.replace(base, pause_during_agentic=True, agentic_grace=3))
+    capped.reset(seed=0)
+    assert _feed_agentic(capped, [0.1] * 30, set(range(1, 30))).index(True) == 5 + 3
+    # a progress rise restarts the grace with the clock
+    fresh = SimulatedOperator(dataclasses.replace(base, pause_during_agentic=True, agentic_grace=3))
+    fresh.reset(seed=0)
+    progress = [0.1] * 4 + [0.2] * 30                              # rise at step 4
+    assert _feed_agentic(fresh, progress, set(range(1, 34))).index(True) == 4 + 5 + 3
+    with pytest.raises(ValueError, match="agentic_grace"):
+        OperatorConfig(agentic_grace=-1)
+
+
+def test_pause_during_agentic_never_delays_an_unsafe_takeover():
+    op = SimulatedOperator(OperatorConfig(patience=50, reaction_delay=0, pause_during_agentic=True))
+    op.reset(seed=0)
+    flags = []
+    for i in range(6):
+        op.agentic_active = True
+        flags.append(op.observe(0.1, i == 3, False))
+    assert flags.index(True) == 3 and op.reason == "unsafe"
+
+
+def test_wrapper_flag_holds_for_one_step():
+    env = OperatorWrapper(ur7e_envs.make("PickEggplant"), OperatorConfig(pause_during_agentic=True))
+    env.reset(seed=0)
+    env.set_agentic_active(True)
+    assert env.operator.agentic_active
+    env.step(np.zeros(7))
+    assert not env.operator.agentic_active

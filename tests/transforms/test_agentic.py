@@ -163,6 +163,21 @@ def test_real_operator_takeover_wins():
     assert torch.allclose(td["next", "policy_action"], torch.full((12, A), POLICY_VALUE))
 
 
+def test_operator_clock_pauses_while_a_chunk_runs():
+    """With pause_during_agentic the operator lets one chunk run before its stagnation clock goes on."""
+    from ur7e_envs.operator import OperatorConfig
+
+    first_human = {}
+    for pause in (False, True):
+        cfg = OperatorConfig(patience=3, reaction_delay=0, max_handbacks=0, pause_during_agentic=pause)
+        env = make_env("PickEggplant", operator=cfg, transforms=[agentic(score=1.0)], seed=0)
+        who = col(env.rollout(30, policy), "intervener")
+        first_human[pause] = who.index(2)
+    # the scripted chunks do nothing useful: without the pause the clock runs through the first chunk,
+    # with it the operator's clock starts after the 8 agentic steps of its grace
+    assert first_human[True] == first_human[False] + 8
+
+
 def test_value_history_is_the_running_normalized_window():
     seen = []
 

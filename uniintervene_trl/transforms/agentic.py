@@ -13,7 +13,10 @@
 4. after the base step, decides who acted, **human > agentic > policy**: the Gym
    operator wrapper reports ``intervener`` 0 (policy) or 2 (human, it executed its own
    action); the transform turns 0 into :attr:`~ur7e_envs.types.Intervener.AGENT` (1) where it
-   swapped the action, and a human takeover aborts the chunk.
+   swapped the action, and a human takeover aborts the chunk. Before each step it tells the
+   simulated operator which envs run a chunk's action
+   (:meth:`~ur7e_envs.operator.OperatorWrapper.set_agentic_active`; with
+   ``OperatorConfig.pause_during_agentic`` the operator's stagnation clock then stands still).
 
 Keys written (per transition, under ``"next"``; ``step_mdp`` carries them to the root of
 ``t + 1`` like any observation):
@@ -239,6 +242,36 @@ class AgenticIntervention(Transform):
             self.register_buffer(name, None, persistent=False)
         self._pending: dict[str, torch.Tensor] | None = None
         self._root_action: torch.Tensor | None = None
+        self._operators: list | None = None  # the simulated operators under the parent env, found once
+
+    # ------------------------------------------------------------------ the operator
+    def _operator_wrappers(self) -> list:
+        """Per env (flat order), the ``set_agentic_active`` of its simulated operator, or ``None``.
+
+        Found once, through Gymnasium's public ``get_wrapper_attr`` on the Gym env under the
+        parent's ``GymWrapper`` (TorchRL forwards the call). Batched parents (``SerialEnv``,
+        ``ParallelEnv``) are not searched: their operators never see the flag, so
+        ``pause_during_agentic`` needs single envs (the HIL trainer's default; with
+        ``num_workers > 1`` each collector worker holds a single env and its own transform).
+        """
+        if self._operators is None:
+            base = self.parent.base_env
+            setter = None
+            if self.parent.batch_size.numel() == 1 and hasattr(base, "get_wrapper_attr"):
+                try:
+                    setter = base.get_wrapper_attr("set_agentic_active")
+                except AttributeError:  # no operator in the chain
+                    setter = None
+            self._operators = [setter]
+        return self._operators
+
+    def _notify_operators(self, active: torch.Tensor) -> None:
+        ops = self._operator_wrappers()
+        if len(ops) != active.numel():
+            return
+        for setter, flag in zip(ops, active.tolist()):
+            if setter is not None:
+                setter(flag)
 
     # ------------------------------------------------------------------ state
     def _init_state(self, n: int, action_dim: int, device, dtype) -> None:
@@ -376,6 +409,7 @@ class AgenticIntervention(Transform):
         # cooldown runs on idle steps that did not start a chunk
         self._cool = torch.where(idle & ~fired, (self._cool - 1).clamp_min(0), self._cool)
         active = self._cursor < H
+        self._notify_operators(active)
         pos = self._cursor.clamp_max(H - 1)
         step_action = self._chunk[torch.arange(n, device=dev), pos]
         executed = torch.where(active[:, None], step_action, policy.to(step_action.dtype))
