@@ -131,6 +131,53 @@ def test_cooldown_delays_the_next_trigger():
     assert col(td, "intervener")[8:10] == [0, 0]
 
 
+def _scores(first: float, rest: float) -> Mod:
+    """A scripted trigger: ``first`` on its first call, ``rest`` afterwards."""
+    calls = []
+
+    def score(o):
+        calls.append(1)
+        return torch.full((*o.shape[:-1], 1), first if len(calls) == 1 else rest)
+
+    return Mod(score, ["observation"], ["intervention_score"])
+
+
+def test_rechunk_threshold_gives_a_stall_back_to_back_chunks():
+    fired = {}
+    for rechunk in (None, 0.3):
+        t = AgenticIntervention(obs_value, _scores(0.6, 0.4), chunk_module(), rechunk_threshold=rechunk)
+        td = scripted_env(transform=t).rollout(20, policy)
+        fired[rechunk] = td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist()
+    assert fired[None] == [0] and fired[0.3] == [0, 8, 16]
+    # only right after a chunk: the policy's own steps keep the full threshold
+    t = AgenticIntervention(obs_value, _scores(0.6, 0.4), chunk_module(), rechunk_threshold=0.3, cooldown=1)
+    td = scripted_env(transform=t).rollout(20, policy)
+    assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0]
+
+
+def test_stall_threshold_fires_sooner_only_while_the_value_stalls():
+    class Rising:
+        """V = 0, 1, 2, ... on successive calls: never a stall once the window has filled."""
+
+        calls = 0
+
+        def __call__(self, td):
+            self.calls += 1
+            return torch.full((*td.batch_size, 1), float(self.calls))
+
+    rising = Rising()
+    flat = AgenticIntervention(lambda td: torch.zeros(*td.batch_size, 1), score_module(0.4), chunk_module(),
+                               stall_threshold=0.3, stall_window=2)
+    td = scripted_env(transform=flat).rollout(12, policy)
+    assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0, 8]
+    up = AgenticIntervention(rising, score_module(0.4), chunk_module(), stall_threshold=0.3, stall_window=2)
+    td = scripted_env(transform=up).rollout(12, policy)
+    fired = td["next", "agentic_fired"].squeeze(-1)
+    assert not fired[2:].any()          # V rises by 1 per step: no stall once the window has filled
+    with pytest.raises(ValueError, match="stall_window"):
+        AgenticIntervention(obs_value, score_module(0.4), chunk_module(), stall_window=9)
+
+
 def test_human_beats_agent_and_aborts_the_chunk():
     env = scripted_env(human_steps=(3, 4), transform=agentic(score=1.0))
     td = env.rollout(16, policy)

@@ -71,6 +71,11 @@ class AgenticConfig:
         threshold: ``tau_int`` (paper 0.5).
         chunk_size: ``H`` (paper 8).
         cooldown: idle steps after a chunk (paper U: 0).
+        rechunk_threshold: ``tau`` right after a chunk ended by itself (``None``: ``threshold``);
+            lower, a stall the chunk did not resolve gets a back-to-back chunk.
+        stall_threshold: ``tau`` inside a value stall (``None``: ``threshold``).
+        stall_window: steps of the stall trend (``V_t - V_{t - w}``; the critic's window is 8).
+        stall_min_rise: the value rise below which the env is in a stall.
         suppress_after_human: do not score on the step after a human step.
         agent_to_demo: agentic steps also go to the demo buffer.
         kind: ``"uniintervene"`` or ``"fa_rl"`` (which components are loaded).
@@ -95,6 +100,10 @@ class AgenticConfig:
     threshold: float = 0.5
     chunk_size: int = 8
     cooldown: int = 0
+    rechunk_threshold: float | None = None
+    stall_threshold: float | None = None
+    stall_window: int = 4
+    stall_min_rise: float = 0.02
     suppress_after_human: bool = True
     agent_to_demo: bool = False
     kind: Literal["uniintervene", "fa_rl"] = "uniintervene"
@@ -286,6 +295,9 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
                                                "recipes/build_memory.py"), value.encoder, task=task, obs_mode=obs_mode)
     transform = AgenticIntervention(value, intervention, actor, memory, threshold=config.threshold,
                                     chunk_size=config.chunk_size, cooldown=config.cooldown,
+                                    rechunk_threshold=config.rechunk_threshold,
+                                    stall_threshold=config.stall_threshold, stall_window=config.stall_window,
+                                    stall_min_rise=config.stall_min_rise,
                                     suppress_after_human=config.suppress_after_human,
                                     record_keys=("trigger_score", "risk"))
     if isinstance(actor, ExpertChunk):

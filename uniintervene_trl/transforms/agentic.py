@@ -158,6 +158,14 @@ class AgenticIntervention(Transform):
             :func:`~uniintervene_trl.data.targets.running_normalize_history`).
         cooldown: idle steps after a chunk ends (or is aborted) before the trigger may fire
             again (paper U: 0).
+        rechunk_threshold: the threshold of the score right after a chunk ended by itself
+            (``None``: ``threshold``). Lower than ``threshold``, a stall that the chunk did not
+            resolve gets a back-to-back chunk instead of the policy's action.
+        stall_threshold: the threshold inside a value stall (``None``: ``threshold``): a stall is
+            ``V_t - V_{t - stall_window} < stall_min_rise`` (raw frozen values of the window).
+        stall_window: the steps the stall trend looks back (``<= history_len``; shorter than the
+            critic's window reacts sooner).
+        stall_min_rise: the value rise over ``stall_window`` below which the env is in a stall.
         suppress_after_human: do not score on the step right after a human step (the
             operator is most likely still in control; an agentic chunk would be aborted).
         write_executed_action: overwrite the root ``action`` in place with the executed one.
@@ -201,6 +209,10 @@ class AgenticIntervention(Transform):
         history_len: int = 8,
         min_range: float = 0.1,
         cooldown: int = 0,
+        rechunk_threshold: float | None = None,
+        stall_threshold: float | None = None,
+        stall_window: int = 4,
+        stall_min_rise: float = 0.02,
         suppress_after_human: bool = True,
         write_executed_action: bool = True,
         previous_observation_key: NestedKey | None = None,
@@ -227,6 +239,11 @@ class AgenticIntervention(Transform):
         self.history_len = int(history_len)
         self.min_range = float(min_range)
         self.cooldown = int(cooldown)
+        if not 1 <= stall_window <= history_len:
+            raise ValueError(f"stall_window must be in [1, history_len={history_len}], got {stall_window}")
+        self.rechunk_threshold = None if rechunk_threshold is None else float(rechunk_threshold)
+        self.stall_threshold = None if stall_threshold is None else float(stall_threshold)
+        self.stall_window, self.stall_min_rise = int(stall_window), float(stall_min_rise)
         self.suppress_after_human = bool(suppress_after_human)
         self.write_executed_action = bool(write_executed_action)
         self.score_key, self.value_key, self.fired_key = score_key, value_key, fired_key
@@ -238,7 +255,8 @@ class AgenticIntervention(Transform):
         self.executed_action_key = executed_action_key
         self.previous_observation_key = previous_observation_key
         # per-env state, flat over the env batch ([N] with N = batch numel, 1 for batch [])
-        for name in ("_hist", "_lo", "_hi", "_chunk", "_cursor", "_cool", "_goal", "_last_human", "_prev_obs"):
+        for name in ("_hist", "_lo", "_hi", "_chunk", "_cursor", "_cool", "_goal", "_last_human", "_prev_obs",
+                     "_after_chunk"):
             self.register_buffer(name, None, persistent=False)
         self._pending: dict[str, torch.Tensor] | None = None
         self._root_action: torch.Tensor | None = None
@@ -284,6 +302,7 @@ class AgenticIntervention(Transform):
         self._cool = torch.zeros(n, dtype=torch.long, device=device)
         self._goal = torch.full((n,), -1, dtype=torch.long, device=device)
         self._last_human = torch.zeros(n, dtype=torch.bool, device=device)
+        self._after_chunk = torch.zeros(n, dtype=torch.bool, device=device)  # a chunk ended by itself last step
 
     def _ensure_state(self, n: int, device) -> None:
         if self._cursor is not None and self._cursor.numel() == n:
@@ -299,6 +318,16 @@ class AgenticIntervention(Transform):
     def _values(self, td: TensorDictBase, n: int) -> torch.Tensor:
         with torch.no_grad():
             return self.value_fn(td).reshape(n).to(torch.float32)
+
+    def _thresholds(self) -> torch.Tensor:
+        """Per env, the score threshold of this step: ``threshold``, lowered right after a chunk / in a stall."""
+        thr = torch.full(self._cursor.shape, self.threshold, device=self._cursor.device)
+        if self.rechunk_threshold is not None:
+            thr = torch.where(self._after_chunk, torch.minimum(thr, torch.tensor(self.rechunk_threshold)), thr)
+        if self.stall_threshold is not None:
+            rise = self._hist[:, -1] - self._hist[:, -1 - self.stall_window]
+            thr = torch.where(rise < self.stall_min_rise, torch.minimum(thr, torch.tensor(self.stall_threshold)), thr)
+        return thr
 
     def _normalized_history(self) -> torch.Tensor:
         span = (self._hi - self._lo).clamp_min(self.min_range)
@@ -323,6 +352,7 @@ class AgenticIntervention(Transform):
         self._cool = torch.where(mask, torch.zeros_like(self._cool), self._cool)
         self._goal = torch.where(mask, torch.full_like(self._goal, -1), self._goal)
         self._last_human = self._last_human & ~mask
+        self._after_chunk = self._after_chunk & ~mask
         if self.previous_observation_key is not None:
             obs = tensordict_reset.get(OBSERVATION_KEY).reshape(n, -1).to(self._hist.device)
             if self._prev_obs is None or self._prev_obs.shape != obs.shape:
@@ -402,7 +432,7 @@ class AgenticIntervention(Transform):
             score[idx] = s
             for key, buf in recorded.items():
                 buf[idx] = out.get(key).reshape(-1).to(torch.float32).to(dev)
-            fire = s >= self.threshold
+            fire = s >= self._thresholds()[idx]
             if bool(fire.any()):
                 fidx = idx[fire]
                 fired[fidx] = self._start_chunks(flat, fidx)
@@ -416,6 +446,7 @@ class AgenticIntervention(Transform):
         self._cursor = torch.where(active, self._cursor + 1, self._cursor)
         finished = active & (self._cursor >= H)
         self._cool = torch.where(finished, torch.full_like(self._cool, self.cooldown), self._cool)
+        self._after_chunk = finished
         self._pending = {"policy": policy, "swapped": active, "executed": executed, "score": score,
                          "fired": fired, "recorded": recorded, "goal": torch.where(active, self._goal, torch.full_like(self._goal, -1))}
         self._root_action = action
@@ -456,6 +487,7 @@ class AgenticIntervention(Transform):
         self._cursor = torch.where(human, torch.full_like(self._cursor, self.chunk_size), self._cursor)
         self._cool = torch.where(aborted, torch.full_like(self._cool, self.cooldown), self._cool)
         self._last_human = human
+        self._after_chunk = self._after_chunk & ~human
         # V(o_{t+1}) enters the history of the next step
         v = self._values(next_tensordict, n).to(dev)
         self._hist = torch.cat([self._hist[:, 1:], v[:, None]], -1)
@@ -502,4 +534,5 @@ class AgenticIntervention(Transform):
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(threshold={self.threshold}, chunk_size={self.chunk_size}, "
+                f"rechunk_threshold={self.rechunk_threshold}, stall_threshold={self.stall_threshold}, "
                 f"history_len={self.history_len}, cooldown={self.cooldown}, memory={self.memory is not None})")
