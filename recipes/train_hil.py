@@ -71,6 +71,9 @@ CONFIG_FLAGS: list[tuple[str, type, str, object, tuple | None, str]] = [
     ("--actor-q-reduction", SACConfig, "actor_q_reduction", str, ("mean", "min"),
      "how the actor loss reduces the critic ensemble"),
     ("--n-step", SACConfig, "n_step", int, None, "n-step return of the critic target"),
+    ("--num-critics", SACConfig, "num_qvalue_nets", int, None, "critic ensemble size (RLPD: 10)"),
+    ("--num-min-qs", SACConfig, "num_min_qs", int, None,
+     "target members, drawn at random per update, whose min backs up (RLPD: 2; default all)"),
     ("--learner", SACConfig, "impl", str, ("fused", "torchrl"), "SAC learner implementation"),
 ]
 

@@ -354,3 +354,40 @@ def test_fixed_observation_scaling_runs_in_the_batched_critic():
     plain = functional_call(critic.module.head, {k.removeprefix("head."): v for k, v in member0.items()},
                             (torch.cat([scaled, b["action"]], -1),)).squeeze(-1)
     _close(q[0], plain.detach(), msg="(x - loc) / scale")
+
+
+def test_rlpd_subsampled_target_equals_a_hand_computation():
+    """E = 10 critics, num_min_qs = 2: the target is the min over the drawn pair of target members only."""
+    learner, actor, critic = _learner(num_qvalue_nets=10, num_min_qs=2, alpha_init=0.5)
+    assert next(iter(learner.critic_params().values())).shape[0] == 10
+    batch = _batch(32, seed=5)
+    obs, next_obs, action, reward, not_term, discount = learner._tensors(batch)
+    noise = torch.randn(32, 7)
+    alpha = learner.log_alpha.detach().exp()
+    net, target = copy.deepcopy(critic.module), learner.critic_params(target=True)
+    a2, _ = learner.fused.policy(next_obs, noise)
+    per_member = torch.stack([functional_call(net, {k: v[i] for k, v in target.items()},
+                                              (next_obs["observation"], a2)).squeeze(-1) for i in range(10)])
+    subset = torch.tensor([7, 2])
+    y = learner.fused.target(next_obs, reward, not_term, discount, noise, alpha, subset)
+    want = reward + discount * not_term * torch.minimum(per_member[7], per_member[2])
+    _close(y, want, msg="subsampled target")
+    # the whole ensemble's min is lower or equal everywhere, and differs somewhere
+    y_all = learner.fused.target(next_obs, reward, not_term, discount, noise, alpha)
+    assert bool((y_all <= y + 1e-6).all()) and not torch.allclose(y_all, y)
+    # the learner draws a fresh pair of distinct members per update
+    torch.manual_seed(0)
+    draws = [learner._subset() for _ in range(20)]
+    assert all(d.shape == (2,) and d[0] != d[1] and 0 <= int(d.min()) and int(d.max()) < 10 for d in draws)
+    assert len({tuple(d.tolist()) for d in draws}) > 5
+    metrics = learner.update(lambda n: _batch(n))
+    assert math.isfinite(metrics["loss_qvalue"]) and math.isfinite(metrics["loss_actor"])
+
+
+def test_rlpd_settings_are_validated():
+    with pytest.raises(ValueError, match="num_min_qs"):
+        SACConfig(num_qvalue_nets=2, num_min_qs=3)
+    with pytest.raises(ValueError, match="needs impl='fused'"):
+        SACConfig(num_qvalue_nets=10, num_min_qs=2, impl="torchrl", **SACLOSS_SETTINGS)
+    learner, *_ = _learner(num_qvalue_nets=2, num_min_qs=2)   # all members: no subset drawn
+    assert learner._subset() is None

@@ -54,7 +54,10 @@ class SACConfig:
         tau: target-critic Polyak rate.
         batch_size: batch size of each update.
         cta_ratio: critic updates per actor update (HIL-SERL ``cta_ratio``).
-        num_qvalue_nets: critic ensemble size (twin critic).
+        num_qvalue_nets: critic ensemble size (twin critic; RLPD: 10).
+        num_min_qs: how many target members, drawn at random per update, the critic target
+            takes the min over (RLPD ``num_min_qs = 2``; HIL-SERL ``critic_subsample_size``);
+            ``None``: all of them (SACLoss, HIL-SERL's default). The fused learner only.
         grad_clip: max gradient norm of the critic and of the actor (``None``: no clipping).
         image_shift: DrQ random-shift pad for pixel keys (0 disables).
         target_entropy: temperature target; ``None``: ``-0.5 * active_action_dim``, as
@@ -94,6 +97,7 @@ class SACConfig:
     batch_size: int = 256
     cta_ratio: int = 2
     num_qvalue_nets: int = 2
+    num_min_qs: int | None = None
     grad_clip: float | None = None
     image_shift: int = 4
     target_entropy: float | None = None
@@ -115,6 +119,8 @@ class SACConfig:
         if self.batch_size < 1 or self.num_qvalue_nets < 1:
             raise ValueError(f"batch_size and num_qvalue_nets must be >= 1, got {self.batch_size} "
                              f"and {self.num_qvalue_nets}")
+        if self.num_min_qs is not None and not 1 <= self.num_min_qs <= self.num_qvalue_nets:
+            raise ValueError(f"num_min_qs must be in [1, num_qvalue_nets={self.num_qvalue_nets}], got {self.num_min_qs}")
         if self.grad_clip is not None and self.grad_clip <= 0:
             raise ValueError(f"grad_clip must be None or > 0, got {self.grad_clip}")
         if self.image_shift < 0:
@@ -129,6 +135,9 @@ class SACConfig:
             raise ValueError("impl='torchrl' runs TorchRL's SACLoss, which backs up the entropy and takes the "
                              "ensemble min in the actor loss: set backup_entropy=True and "
                              "actor_q_reduction='min', or use impl='fused'")
+        if self.impl == "torchrl" and self.num_min_qs not in (None, self.num_qvalue_nets):
+            raise ValueError("impl='torchrl' (SACLoss) takes the min over the whole target ensemble: num_min_qs "
+                             "needs impl='fused'")
 
 
 def _action_dim(actor: nn.Module) -> int | None:
@@ -333,6 +342,13 @@ class SACLearner(nn.Module):
     def _noise(self, action: torch.Tensor) -> torch.Tensor:
         return torch.randn(action.shape, device=action.device, dtype=action.dtype)
 
+    def _subset(self) -> torch.Tensor | None:
+        """RLPD's random target subset of ``num_min_qs`` members (``None``: the whole ensemble)."""
+        k, n = self.config.num_min_qs, self.config.num_qvalue_nets
+        if k is None or k >= n:
+            return None
+        return torch.randperm(n, device=self.device)[:k]
+
     # -------------------------------------------------------------------- losses
     def losses(self, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         """The differentiable losses of one batch (no augmentation, no step), as SACLoss names them.
@@ -344,7 +360,7 @@ class SACLearner(nn.Module):
             self._steps(batch)
             return dict(self.loss(batch.to(self.device)).items())
         t = self._tensors(batch)
-        out = self.fused.losses(*t, self._noise(t[2]), self._noise(t[2]))
+        out = self.fused.losses(*t, self._noise(t[2]), self._noise(t[2]), self._subset())
         return dict(zip(("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy"), out))
 
     def _forward_backward(self, which: str, *args) -> tuple | torch.Tensor:
@@ -385,7 +401,7 @@ class SACLearner(nn.Module):
             return loss_q.detach()
         t = self._tensors(batch)
         self.optim_critic.zero_grad(set_to_none=True)
-        loss_q = self._forward_backward("critic", *t, self._noise(t[2]))
+        loss_q = self._forward_backward("critic", *t, self._noise(t[2]), self._subset())
         self._clip(self.optim_critic)
         self.optim_critic.step()
         self.fused.update_target(self.config.tau)
@@ -416,7 +432,7 @@ class SACLearner(nn.Module):
             metrics = {k: v.detach() for k, v in out.items()}
         else:
             t = self._tensors(batch)
-            out = self._forward_backward("full", *t, self._noise(t[2]), self._noise(t[2]))
+            out = self._forward_backward("full", *t, self._noise(t[2]), self._noise(t[2]), self._subset())
             metrics = dict(zip(("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy"), out))
         self._clip(self.optim_critic, self.optim_actor)
         for opt in optims:

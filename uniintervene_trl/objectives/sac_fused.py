@@ -335,24 +335,32 @@ class FusedSAC(nn.Module):
         loc, scale = self.actor_net(*(obs[k] for k in self.actor_keys))
         return tanh_normal_rsample(loc, scale, noise, self.low, self.high)
 
-    def target(self, next_obs, reward, not_terminated, discount, noise_next, alpha) -> torch.Tensor:
-        """TD target ``r + discount * (1 - terminated) * min_i Q'_i(s', a')`` (``[B]``, no grad)."""
+    def target(self, next_obs, reward, not_terminated, discount, noise_next, alpha,
+               subset: torch.Tensor | None = None) -> torch.Tensor:
+        """TD target ``r + discount * (1 - terminated) * min_{i in subset} Q'_i(s', a')`` (``[B]``, no grad).
+
+        ``subset`` (member indices, ``[k]``) is RLPD's random subset of the target ensemble whose
+        min is taken (``num_min_qs``; HIL-SERL ``critic_subsample_size``); ``None``: all members.
+        """
         with torch.no_grad():
             next_action, next_log_prob = self.policy(next_obs, noise_next)
             next_q = self.q(self.critic_state(target=True), next_obs, next_action)
+            if subset is not None:
+                next_q = next_q.index_select(0, subset)
             if self.backup_entropy:
                 next_q = next_q - alpha * next_log_prob
             next_value = next_q.min(0)[0]
             return reward + discount * not_terminated * next_value
 
     # ------------------------------------------------------------------ losses
-    def critic_loss(self, obs, next_obs, action, reward, not_terminated, discount, noise_next) -> torch.Tensor:
+    def critic_loss(self, obs, next_obs, action, reward, not_terminated, discount, noise_next,
+                    subset: torch.Tensor | None = None) -> torch.Tensor:
         """The critic loss ``sum_i mean_b (Q_i(s, a) - y)^2`` alone (a critic-only update).
 
         Args as :meth:`losses` (without ``noise``).
         """
         alpha = self.log_alpha.detach().exp()
-        y = self.target(next_obs, reward, not_terminated, discount, noise_next, alpha)
+        y = self.target(next_obs, reward, not_terminated, discount, noise_next, alpha, subset)
         q = self.q(self.critic_state(), obs, action)
         return (q - y).pow(2).sum(0).mean()
 
@@ -366,6 +374,7 @@ class FusedSAC(nn.Module):
         discount: float | torch.Tensor,
         noise_next: torch.Tensor,
         noise: torch.Tensor,
+        subset: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Critic, actor and temperature losses of one batch (differentiable), plus alpha and entropy.
 
@@ -378,6 +387,7 @@ class FusedSAC(nn.Module):
             discount: bootstrap discount, a float or ``[B]`` (``gamma ** steps_to_next_obs``).
             noise_next: standard-normal noise for the next action ``[B, A]``.
             noise: standard-normal noise for the actor's action ``[B, A]``.
+            subset: the target members whose min backs up (:meth:`target`; ``None``: all).
 
         Returns:
             ``(loss_qvalue, loss_actor, loss_alpha, alpha, entropy)``; the three losses have
@@ -385,7 +395,7 @@ class FusedSAC(nn.Module):
             gives each its own gradient.
         """
         alpha = self.log_alpha.detach().exp()
-        y = self.target(next_obs, reward, not_terminated, discount, noise_next, alpha)
+        y = self.target(next_obs, reward, not_terminated, discount, noise_next, alpha, subset)
         state = self.critic_state()
         loss_q = (self.q(state, obs, action) - y).pow(2).sum(0).mean()
         a_pi, log_prob = self.policy(obs, noise)
