@@ -52,7 +52,9 @@ from tensordict import TensorDict  # noqa: E402
 
 from uniintervene_trl._keys import (  # noqa: E402
     ACTION_CHUNK_KEY,
+    GOAL_OBSERVATION_KEY,
     INSTRUCTION_EMBEDDING_KEY,
+    OBSERVATION_KEY,
     RECOVERY_HEADS,
     RECOVERY_TOKENS_KEY,
 )
@@ -94,6 +96,37 @@ def _with_targets(seg: TensorDict, tok: FASTTokenizer | None, vocab: int, max_le
     return seg, float(np.asarray(truncated, dtype=float).mean()) if len(truncated) else 0.0
 
 
+def _select_segments(seg: TensorDict, ds: RolloutDataset, which: str, horizon: int = 8) -> TensorDict:
+    """The segments to imitate: all, the unperturbed ones (no injected perturbation step in the chunk), or the human's.
+
+    A rollout step's ``perturbation`` tag is the injected perturbation's kind (0: none); ``intervener``
+    is 2 where the (simulated) operator acted.
+    """
+    if which == "all" or seg.shape[0] == 0:
+        return seg
+    keep = []
+    for eid, t in zip(seg["episode_id"].tolist(), seg["t"].tolist()):
+        ep = ds.episode(eid)
+        if which == "unperturbed":
+            keep.append(bool((ep["perturbation"][t:t + horizon] == 0).all()))
+        else:
+            keep.append(bool((ep["intervener"][t:t + horizon] == 2).all()))
+    mask = torch.as_tensor(keep, dtype=torch.bool)
+    logger.info("segments %s: %d of %d kept", which, int(mask.sum()), len(keep))
+    return seg[mask]
+
+
+@torch.no_grad()
+def _value_gain_weights(net, seg: TensorDict, beta: float, max_weight: float = 20.0) -> torch.Tensor:
+    """Advantage weights ``exp((V(o_{t+L}) - V(o_t)) / beta)`` (AWR, Peng et al. 2019), clipped, mean 1: ``[N, 1]``."""
+    if seg.shape[0] == 0:
+        return torch.zeros(0, 1)
+    gain = net.value(seg[GOAL_OBSERVATION_KEY]) - net.value(seg[OBSERVATION_KEY])
+    w = torch.exp((gain - gain.max()) / beta)
+    w = (w / w.mean()).clamp_max(max_weight)
+    return (w / w.mean()).reshape(-1, 1).float()
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True)
@@ -110,6 +143,12 @@ def main() -> None:
     p.add_argument("--head-hidden", type=int, nargs="+", default=[256, 256],
                    help="hidden widths of a continuous head's MLP")
     p.add_argument("--flow-steps", type=int, default=10, help="Euler steps of the flow head at inference (pi0: 10)")
+    p.add_argument("--segments", default="all", choices=["all", "unperturbed", "human"],
+                   help="which mined segments to imitate: all, those whose chunk has no injected perturbation step "
+                        "(the expert's / operator's own actions), or those the (simulated) human executed")
+    p.add_argument("--weighting", default="uniform", choices=["uniform", "value_gain"],
+                   help="uniform BC, or advantage-weighted: each segment weighs exp((V(o_t+L) - V(o_t)) / beta)")
+    p.add_argument("--awr-beta", type=float, default=0.1, help="temperature of --weighting value_gain")
     p.add_argument("--unconstrained", action="store_true",
                    help="FAST: decode without the coefficient budget (invalid decodes fall back to pad_truncate)")
     p.add_argument("--goal-source", default="hindsight", choices=["hindsight", "retrieved"],
@@ -166,6 +205,10 @@ def main() -> None:
                                            tok, vocab, args.max_len, instruction)
     seg_val, trunc_val = _with_targets(TensorDict.load_memmap(os.path.join(args.memory, "segments_val")),
                                        tok, vocab, args.max_len, instruction)
+    seg_train, seg_val = (_select_segments(seg, ds, args.segments) for seg in (seg_train, seg_val))
+    if args.weighting == "value_gain":
+        for seg in (seg_train, seg_val):
+            seg.set("sample_weight", _value_gain_weights(net, seg, args.awr_beta))
     if args.goal_source == "retrieved":
         goal_memory = load_recovery_memory(os.path.join(args.memory, "memory"), net.encoder, task=args.task)
         for seg in (seg_train, seg_val):
@@ -251,7 +294,8 @@ def main() -> None:
             "expert_rate": rates["expert"]["rate"], "segments_train": seg_train.shape[0],
             "goal_source": args.goal_source, "recovery_config": {k: getattr(args, k) for k in (
                 "epochs", "lr", "max_len", "vocab_size", "dropout", "goal_source", "chunks", "min_rise", "head",
-                "head_hidden", "flow_steps", "unconstrained", "states", "seed")},
+                "head_hidden", "flow_steps", "unconstrained", "states", "seed", "segments", "weighting",
+                "awr_beta")},
             "memory": os.path.normpath(args.memory), "commit": git_commit(),
         }, head=args.head)
 

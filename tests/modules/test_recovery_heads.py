@@ -145,3 +145,34 @@ def test_flow_head_integrates_its_velocity_field():
     assert 0.001 <= float(times.min()) and float(times.max()) <= 1.0
     assert abs(float(times.mean()) - (0.999 * 0.6 + 0.001)) < 0.01          # Beta(1.5, 1) has mean 0.6
     assert sinusoidal_time_embedding(torch.tensor([0.5]), 8).shape == (1, 8)
+
+
+@pytest.mark.parametrize("head", ["fast", "l1", "flow"])
+def test_sample_weights_weight_the_rows(head):
+    """A zero weight drops a row; the weighted loss is the weighted mean of the per-row losses."""
+    from uniintervene_trl.modules.recovery_tokens import pad_token_sequences
+
+    td = _data(4)
+    if head == "fast":
+        policy = RecoveryPolicy(RecoveryPolicyConfig(obs_dim=5, goal_obs_dim=5, goal_state_dim=3, vocab_size=10,
+                                                     max_len=6, width=16, ff_dim=32, context_hidden=(16,)))
+        td["recovery_tokens"], _ = pad_token_sequences([[1, 2], [3], [4, 5, 6], [7]], vocab_size=10, max_len=6)
+    else:
+        policy = RecoveryPolicy(_config(head))
+    loss = RecoveryLoss(policy)
+
+    def run(batch):
+        loss.generator = torch.Generator().manual_seed(0)
+        return loss(batch)["loss_recovery"]
+
+    weighted = td.clone()
+    weighted["sample_weight"] = torch.tensor([[1.0], [0.0], [0.0], [0.0]])
+    if head == "flow":   # the noise of a 4-row batch differs from a 1-row one: compare with its own row 0
+        ctx = policy.encode_context(*policy.read_inputs(td))
+        rows = policy.chunk_head.loss(ctx, policy.normalize_actions(td["action_chunk"]), torch.Generator().manual_seed(0))
+        torch.testing.assert_close(run(weighted), rows[0])
+    else:
+        torch.testing.assert_close(run(weighted), run(td[:1]))
+    uniform = td.clone()
+    uniform["sample_weight"] = torch.full((4, 1), 3.0)
+    torch.testing.assert_close(run(uniform), run(td))

@@ -30,10 +30,10 @@ Examples:
     >>> head = ChunkRegressionHead(16, horizon=8, action_dim=7, hidden=(32,))
     >>> ctx, target = torch.zeros(4, 16), torch.zeros(4, 8, 7)
     >>> head.loss(ctx, target).shape, head.sample(ctx).shape
-    (torch.Size([]), torch.Size([4, 8, 7]))
+    (torch.Size([4]), torch.Size([4, 8, 7]))
     >>> flow = FlowMatchingHead(16, horizon=8, action_dim=7, hidden=(32,), steps=4)
     >>> flow.loss(ctx, target).shape, flow.sample(ctx, generator=torch.Generator().manual_seed(0)).shape
-    (torch.Size([]), torch.Size([4, 8, 7]))
+    (torch.Size([4]), torch.Size([4, 8, 7]))
 """
 
 from __future__ import annotations
@@ -90,8 +90,8 @@ class ChunkRegressionHead(nn.Module):
         return self.net(ctx).reshape(*ctx.shape[:-1], self.horizon, self.action_dim)
 
     def loss(self, ctx: torch.Tensor, target: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Mean L1 distance to the normalized target chunks ``[N, H, D]`` (``generator`` unused)."""
-        return F.l1_loss(self(ctx), target)
+        """Per-row mean L1 distance ``[N]`` to the normalized target chunks ``[N, H, D]`` (``generator`` unused)."""
+        return F.l1_loss(self(ctx), target, reduction="none").flatten(1).mean(-1)
 
     def sample(self, ctx: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """The regressed chunk (deterministic; ``generator`` unused)."""
@@ -161,7 +161,7 @@ class FlowMatchingHead(nn.Module):
         return self.time_scale * x + (1.0 - self.time_scale)
 
     def loss(self, ctx: torch.Tensor, target: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Flow-matching MSE on normalized target chunks ``a`` ``[N, H, D]``.
+        """Per-row flow-matching MSE ``[N]`` on normalized target chunks ``a`` ``[N, H, D]``.
 
         ``|u(x_t, t) - (e - a)|^2`` with velocity prediction, ``|a_hat(x_t, t) - a|^2`` with sample
         prediction.
@@ -172,7 +172,8 @@ class FlowMatchingHead(nn.Module):
         tt = t.view(n, 1, 1)
         x_t = tt * noise + (1.0 - tt) * target
         out = self._output(ctx, x_t, t)
-        return F.mse_loss(out, noise - target if self.prediction == "velocity" else target)
+        goal = noise - target if self.prediction == "velocity" else target
+        return F.mse_loss(out, goal, reduction="none").flatten(1).mean(-1)
 
     def sample(self, ctx: torch.Tensor, generator: torch.Generator | None = None, steps: int | None = None
                ) -> torch.Tensor:

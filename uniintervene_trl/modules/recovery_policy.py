@@ -407,15 +407,23 @@ class RecoveryPolicy(nn.Module):
 
     def chunk_loss(self, obs: RecoveryInputs, goal_obs: RecoveryInputs | None, goal_state: torch.Tensor | None,
                    instruction: torch.Tensor | None, chunk: torch.Tensor,
-                   generator: torch.Generator | None = None) -> torch.Tensor:
-        """The continuous head's loss on raw target chunks ``[..., H, D]`` (L1, or flow-matching MSE)."""
+                   generator: torch.Generator | None = None, weight: torch.Tensor | None = None) -> torch.Tensor:
+        """The continuous head's loss on raw target chunks ``[..., H, D]`` (L1, or flow-matching MSE).
+
+        The mean over rows, or with ``weight`` (``[...]`` or ``[..., 1]``, >= 0) the weighted mean
+        ``sum_i w_i l_i / sum_i w_i`` (advantage-weighted BC).
+        """
         self._require_head(True, "chunk_loss")
         ctx = self.encode_context(obs, goal_obs, goal_state, instruction)
         h, d = self.config.horizon, self.config.action_dim
         if tuple(chunk.shape[-2:]) != (h, d):
             raise ValueError(f"target chunks must be [..., {h}, {d}], got {tuple(chunk.shape)}")
         target = self.normalize_actions(chunk).reshape(-1, h, d)
-        return self.chunk_head.loss(ctx.reshape(-1, ctx.shape[-1]), target, generator)
+        rows = self.chunk_head.loss(ctx.reshape(-1, ctx.shape[-1]), target, generator)
+        if weight is None:
+            return rows.mean()
+        w = weight.reshape(-1).to(rows.dtype)
+        return (rows * w).sum() / w.sum().clamp_min(1e-8)
 
     @torch.no_grad()
     def predict_chunk(self, obs: RecoveryInputs, goal_obs: RecoveryInputs | None = None,

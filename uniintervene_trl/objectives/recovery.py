@@ -51,6 +51,8 @@ class RecoveryLoss(KeyedLossModule):
     * ``token_accuracy``: fraction of those positions whose BOS/PAD-masked argmax is right;
     * ``sequence_accuracy``: fraction of rows with every such position right (if enabled).
 
+    With per-example weights in the batch (key ``weight``) every mean is weighted by them.
+
     With a continuous head (``policy.config.head`` ``"l1"`` / ``"flow"``) it reads the raw
     target chunk ``[..., H, D]`` (key ``chunk``) instead of the tokens and returns
     ``loss_recovery`` only (:meth:`RecoveryPolicy.chunk_loss`).
@@ -97,6 +99,9 @@ class RecoveryLoss(KeyedLossModule):
                 ``"recovery_tokens"``.
             chunk (NestedKey): the raw target chunk ``[..., H, D]`` (continuous heads). Defaults
                 to ``"action_chunk"``.
+            weight (NestedKey): optional per-example weights ``[..., 1]`` (advantage-weighted BC:
+                each segment counts by its value gain); absent: uniform. Defaults to
+                ``"sample_weight"``.
         """
 
         observation: NestedKey = "observation"
@@ -105,6 +110,7 @@ class RecoveryLoss(KeyedLossModule):
         instruction: NestedKey = INSTRUCTION_EMBEDDING_KEY
         tokens: NestedKey = RECOVERY_TOKENS_KEY
         chunk: NestedKey = ACTION_CHUNK_KEY
+        weight: NestedKey = "sample_weight"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -153,8 +159,10 @@ class RecoveryLoss(KeyedLossModule):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """The Eq. 8 loss and accuracies of a batch (see the class docstring)."""
         tk, cfg, pi = self.tensor_keys, self.policy.config, self.policy
+        weight = tensordict.get(tk.weight, None)
         if cfg.continuous:
-            loss = pi.chunk_loss(*self.policy_inputs(tensordict), tensordict[tk.chunk], generator=self.generator)
+            loss = pi.chunk_loss(*self.policy_inputs(tensordict), tensordict[tk.chunk], generator=self.generator,
+                                 weight=weight)
             return TensorDict({"loss_recovery": loss}, [])
         tokens = tensordict[tk.tokens]
         logits = pi(*self.policy_inputs(tensordict), teacher_forcing_inputs(tokens, cfg.vocab_size))
@@ -163,7 +171,11 @@ class RecoveryLoss(KeyedLossModule):
         mask = tokens != pi.pad_id
         flat_mask = mask.reshape(-1)
         count = flat_mask.sum().clamp_min(1)
-        loss = (ce * flat_mask).sum() / count
+        if weight is None:
+            loss = (ce * flat_mask).sum() / count
+        else:  # each row's tokens count by the row's weight
+            w = (mask * weight.reshape(*mask.shape[:-1], 1).to(ce.dtype)).reshape(-1)
+            loss = (ce * w).sum() / w.sum().clamp_min(1e-8)
         with torch.no_grad():
             correct = (pi.mask_logits(logits).argmax(-1) == tokens) | ~mask
             out = {"loss_recovery": loss,

@@ -156,7 +156,8 @@ def train_recovery_policy(td_train: TensorDictBase, td_val: TensorDictBase | Non
 
     With a continuous head (``policy_config.head`` ``"l1"`` / ``"flow"``) the examples hold the
     raw target chunks (``action_chunk``) instead of tokens, the action standardization is fitted
-    on them too, and losses are averaged over rows.
+    on them too, and losses are averaged over rows. Examples carrying ``sample_weight``
+    (:class:`RecoveryLoss`'s ``weight`` key) are weighted by it in training and validation.
 
     AdamW (paper: head LR 1e-4, 30 epochs) over shuffled minibatches of ``td_train``; the
     observation / goal standardizations are the per-dimension mean / std of ``td_train``.
@@ -208,7 +209,8 @@ def train_recovery_policy(td_train: TensorDictBase, td_val: TensorDictBase | Non
     tk = loss_fn.tensor_keys
 
     def prepare(td: TensorDictBase) -> TensorDictBase:
-        td = td.select(*loss_fn.in_keys).to(device)
+        weighted = tk.weight in td.keys(True)
+        td = td.select(*loss_fn.in_keys, *([tk.weight] if weighted else [])).to(device)
         if policy_config.continuous:
             chunk = td[tk.chunk]
             h, d = policy_config.horizon, policy_config.action_dim
