@@ -53,6 +53,7 @@ from tensordict import TensorDict  # noqa: E402
 from uniintervene_trl._keys import (  # noqa: E402
     ACTION_CHUNK_KEY,
     GOAL_OBSERVATION_KEY,
+    GOAL_STATE_KEY,
     INSTRUCTION_EMBEDDING_KEY,
     OBSERVATION_KEY,
     RECOVERY_HEADS,
@@ -67,7 +68,7 @@ from uniintervene_trl.modules.recovery import (  # noqa: E402
     tokenize_chunks,
 )
 from uniintervene_trl.modules.value import InstructionEmbedding, load_proxy_value  # noqa: E402
-from uniintervene_trl.recovery import load_recovery_memory, score_episodes  # noqa: E402
+from uniintervene_trl.recovery import load_recovery_memory, proprio_of, score_episodes  # noqa: E402
 from uniintervene_trl.recovery.evaluation import failure_states, recovery_rates, run_recovery_trials  # noqa: E402
 from uniintervene_trl.results import DEFAULT_RECOVERY_RESULTS, git_commit, upsert_recovery_result  # noqa: E402
 from uniintervene_trl.tokenizers import FASTConfig, FASTTokenizer, action_chunks, tokenizer_report  # noqa: E402
@@ -116,6 +117,38 @@ def _select_segments(seg: TensorDict, ds: RolloutDataset, which: str, horizon: i
     return seg[mask]
 
 
+def _expert_windows(ds: RolloutDataset, split: str, instruction: torch.Tensor, horizon: int = 8,
+                    stride: int = 2) -> TensorDict:
+    """Every ``horizon``-step window (stride ``stride``) of a split whose actions carry no injected perturbation.
+
+    The segment layout of :func:`~uniintervene_trl.recovery.build.recovery_segments` (``o_t``, the
+    hindsight goal ``o_{t+L}`` / ``s_{t+L}``, ``action_chunk``, ``episode_id``, ``t``): the scripted
+    expert's and the operator's own chunks, from wherever the episodes went (after a perturbation
+    too), not only the windows where the value rose.
+    """
+    rows = []
+    for eid in ds.episode_ids(split):
+        ep = ds.episode(eid)
+        n = ep.shape[0]
+        if n < horizon:
+            continue
+        obs = torch.cat([ep["observation"], ep["next", "observation"][-1:]], 0)
+        clean = (ep["perturbation"].reshape(-1) == 0).numpy()
+        for t in range(0, n - horizon + 1, stride):
+            if clean[t:t + horizon].all():
+                rows.append((eid, t, obs[t], obs[t + horizon], ep["action"][t:t + horizon]))
+    if not rows:
+        return TensorDict({}, [0])
+    eids, ts, o, g, a = zip(*rows)
+    goal = torch.stack(g)
+    td = TensorDict({OBSERVATION_KEY: torch.stack(o), GOAL_OBSERVATION_KEY: goal, GOAL_STATE_KEY: proprio_of(goal),
+                     ACTION_CHUNK_KEY: torch.stack(a).float(), "episode_id": torch.as_tensor(eids),
+                     "t": torch.as_tensor(ts)}, [len(rows)])
+    td.set(INSTRUCTION_EMBEDDING_KEY, instruction.expand(len(rows), -1).clone())
+    logger.info("expert windows of %s: %d", split, len(rows))
+    return td
+
+
 @torch.no_grad()
 def _value_gain_weights(net, seg: TensorDict, beta: float, max_weight: float = 20.0) -> torch.Tensor:
     """Advantage weights ``exp((V(o_{t+L}) - V(o_t)) / beta)`` (AWR, Peng et al. 2019), clipped, mean 1: ``[N, 1]``."""
@@ -143,9 +176,12 @@ def main() -> None:
     p.add_argument("--head-hidden", type=int, nargs="+", default=[256, 256],
                    help="hidden widths of a continuous head's MLP")
     p.add_argument("--flow-steps", type=int, default=10, help="Euler steps of the flow head at inference (pi0: 10)")
-    p.add_argument("--segments", default="all", choices=["all", "unperturbed", "human"],
-                   help="which mined segments to imitate: all, those whose chunk has no injected perturbation step "
-                        "(the expert's / operator's own actions), or those the (simulated) human executed")
+    p.add_argument("--segments", default="all", choices=["all", "unperturbed", "human", "expert_windows"],
+                   help="which segments to imitate: all mined ones, the mined ones whose chunk has no injected "
+                        "perturbation step (the expert's / operator's own actions), the mined ones the (simulated) "
+                        "human executed, or every unperturbed 8-step window of the split's episodes (not mined by "
+                        "value rise; hindsight goal o_t+L, or the retrieved one with --goal-source retrieved)")
+    p.add_argument("--window-stride", type=int, default=2, help="stride of --segments expert_windows")
     p.add_argument("--weighting", default="uniform", choices=["uniform", "value_gain"],
                    help="uniform BC, or advantage-weighted: each segment weighs exp((V(o_t+L) - V(o_t)) / beta)")
     p.add_argument("--awr-beta", type=float, default=0.1, help="temperature of --weighting value_gain")
@@ -205,7 +241,11 @@ def main() -> None:
                                            tok, vocab, args.max_len, instruction)
     seg_val, trunc_val = _with_targets(TensorDict.load_memmap(os.path.join(args.memory, "segments_val")),
                                        tok, vocab, args.max_len, instruction)
-    seg_train, seg_val = (_select_segments(seg, ds, args.segments) for seg in (seg_train, seg_val))
+    if args.segments == "expert_windows":
+        seg_train, seg_val = (_expert_windows(ds, split, instruction, stride=args.window_stride)
+                              for split in ("train", "val"))
+    else:
+        seg_train, seg_val = (_select_segments(seg, ds, args.segments) for seg in (seg_train, seg_val))
     if args.weighting == "value_gain":
         for seg in (seg_train, seg_val):
             seg.set("sample_weight", _value_gain_weights(net, seg, args.awr_beta))
@@ -295,7 +335,7 @@ def main() -> None:
             "goal_source": args.goal_source, "recovery_config": {k: getattr(args, k) for k in (
                 "epochs", "lr", "max_len", "vocab_size", "dropout", "goal_source", "chunks", "min_rise", "head",
                 "head_hidden", "flow_steps", "unconstrained", "states", "seed", "segments", "weighting",
-                "awr_beta")},
+                "awr_beta", "window_stride")},
             "memory": os.path.normpath(args.memory), "commit": git_commit(),
         }, head=args.head)
 

@@ -22,7 +22,7 @@ import numpy as np
 from .metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
 
 __all__ = ["METHOD_ORDER", "PAPER_RETRIEVAL", "aggregate_records", "format_table1_runs", "format_seed_table",
-           "settings_note", "format_recovery_tables", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
+           "settings_note", "format_recovery_tables", "recovery_target_met", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
            "critic_variant_metrics", "format_agentic_diagnosis", "format_agentic_table", "format_table2"]
 
 #: the row order of Table 1 (other methods follow in name order)
@@ -191,7 +191,8 @@ def format_recovery_tables(records: Sequence[Mapping]) -> str:
         | PickEggplant | 10 / 11,879 | 5 / 120 | 10 x 12 | 8 | 0.40 |
     """
     recs = sorted(records, key=lambda r: TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99)
-    memory = [r for r in recs if "candidates" in r]  # the memory recipe's fields
+    memory = [r for r in recs if "candidates" in r]  # the memory recipe's fields (shared by a task's heads)
+    memory = [r for i, r in enumerate(memory) if r["task"] not in {m["task"] for m in memory[:i]}]
     policy = [r for r in recs if "recovery_rate" in r]  # the recovery recipe's fields
     out: list[str] = []
     if memory:
@@ -223,16 +224,45 @@ def _memory_tables(recs: Sequence[Mapping]) -> list[str]:
     return out
 
 
+#: issue 21's offline target: recovery rate >= this share of the expert's, and >= the logged continuation + margin
+RECOVERY_TARGET_EXPERT_SHARE, RECOVERY_TARGET_LOGGED_MARGIN = 0.75, 0.15
+
+
+def recovery_target_met(record: Mapping) -> bool | None:
+    """Whether a recovery record meets the offline target (``None`` when a rate is missing).
+
+    Examples:
+        >>> recovery_target_met({"recovery_rate": 0.7, "expert_rate": 0.8, "baselines": {"logged": 0.3}})
+        True
+        >>> recovery_target_met({"recovery_rate": 0.5, "expert_rate": 0.8, "baselines": {"logged": 0.3}})
+        False
+    """
+    rate, expert = record.get("recovery_rate"), record.get("expert_rate")
+    logged = (record.get("baselines") or {}).get("logged")
+    if rate is None or expert is None or logged is None:
+        return None
+    return rate >= RECOVERY_TARGET_EXPERT_SHARE * expert and rate >= logged + RECOVERY_TARGET_LOGGED_MARGIN
+
+
 def _policy_table(recs: Sequence[Mapping]) -> list[str]:
-    out = ["| Task | FAST RMSE (norm.) | tokens / chunk | pi_rec token acc. | greedy chunk RMSE (raw) | "
-           "valid decodes | recovery rate | zero | logged | w/o goal | expert (privileged) | states |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    heads = {"fast": 0, "l1": 1, "flow": 2}
+    recs = sorted(recs, key=lambda r: (TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99,
+                                       heads.get(r.get("head", "fast"), 9)))
+    out = ["| Task | head | FAST RMSE (norm.) | tokens / chunk | pi_rec token acc. | chunk RMSE (raw) | "
+           "valid decodes | recovery rate | / expert | zero | logged | w/o goal | expert (privileged) | states | "
+           "target met |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in recs:
         b = r.get("baselines", {})
-        out.append(f"| {r['task']} | {_f(r.get('tokenizer_rmse'), '.4f')} | {_f(r.get('tokens_per_chunk'), '.1f')} | "
-                   f"{_f(r.get('token_accuracy'))} | {_f(r.get('chunk_rmse_raw'))} | {_f(r.get('valid_rate'), '.2f')} | "
-                   f"**{_f(r.get('recovery_rate'), '.2f')}** | {_f(b.get('zero'), '.2f')} | {_f(b.get('logged'), '.2f')} | "
-                   f"{_f(b.get('no_goal'), '.2f')} | {_f(r.get('expert_rate'), '.2f')} | {r.get('recovery_states', '–')} |")
+        rate, expert = r.get("recovery_rate"), r.get("expert_rate")
+        share = f"{rate / expert:.2f}" if rate is not None and expert else "–"
+        met = recovery_target_met(r)
+        out.append(f"| {r['task']} | {r.get('head', 'fast')} | {_f(r.get('tokenizer_rmse'), '.4f')} | "
+                   f"{_f(r.get('tokens_per_chunk'), '.1f')} | {_f(r.get('token_accuracy'))} | "
+                   f"{_f(r.get('chunk_rmse_raw'))} | {_f(r.get('valid_rate'), '.2f')} | "
+                   f"**{_f(rate, '.2f')}** | {share} | {_f(b.get('zero'), '.2f')} | {_f(b.get('logged'), '.2f')} | "
+                   f"{_f(b.get('no_goal'), '.2f')} | {_f(expert, '.2f')} | {r.get('recovery_states', '–')} | "
+                   f"{'–' if met is None else 'yes' if met else 'no'} |")
     return out
 
 
