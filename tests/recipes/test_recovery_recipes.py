@@ -56,9 +56,11 @@ def test_memory_and_recovery_chain(tmp_path):
     assert rec["head"] == "fast" and rec["valid_rate"] == rec["trial_valid_rate"] == 1.0
     # a continuous head on the same memory: its own record beside FAST's, sharing the memory fields
     out = _run("train_recovery.py", "--task", "Reach", "--memory", "memory/Reach", "--out", "recovery_l1/Reach",
-               "--head", "l1", "--epochs", "2", "--states", "4", "--results", results, cwd=cwd).stdout
+               "--head", "l1", "--epochs", "2", "--states", "4", "--segments", "expert_windows",
+               "--weighting", "value_gain", "--results", results, cwd=cwd).stdout
     assert "[l1]" in out
     assert not os.path.isdir(os.path.join(cwd, "recovery_l1", "Reach", "tokenizer"))
     fast, l1 = load_recovery_results(results)
     assert (fast["head"], l1["head"]) == ("fast", "l1") and l1["candidates"] == fast["candidates"]
     assert l1["valid_rate"] == 1.0 and "token_accuracy" not in l1 and 0.0 <= l1["recovery_rate"] <= 1.0
+    assert l1["recovery_config"]["segments"] == "expert_windows" and l1["segments_train"] > 0
