@@ -186,6 +186,25 @@ def _default_settings() -> dict:
     return {**flatten_dict(dataclasses.asdict(BCConfig())), **flatten_dict(HILConfig().to_dict())}
 
 
+def variant_label(record: dict) -> str:
+    """A recovery record's training variant in words, from its ``recovery_config``."""
+    c = record.get("recovery_config", {})
+    parts = [f"segments {c.get('segments', 'all')}", f"goal {c.get('goal_source', 'hindsight')}"]
+    if c.get("weighting", "uniform") != "uniform":
+        parts.append(f"{c['weighting']} (beta {c.get('awr_beta')})")
+    return ", ".join(parts)
+
+
+def merge_recovery_variants(files: list[str]) -> list[dict]:
+    """The records of several recovery results files, each with a ``variant`` label (sorted by label, task, head)."""
+    out = []
+    for path in files:
+        for rec in load_recovery_results(path):
+            out.append({**rec, "variant": variant_label(rec), "source_file": os.path.normpath(path)})
+    out.sort(key=lambda r: (r["variant"], r["task"], r.get("head", "fast")))
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--results", default=DEFAULT_RESULTS, help="the run records (default %(default)s)")
@@ -212,6 +231,10 @@ def main() -> None:
     p.add_argument("--recovery-variant", nargs=3, action="append", default=[], metavar=("RESULTS", "DOC", "MARKER"),
                    help="also fill the MARKER section of DOC with the recovery tables of RESULTS (a variant's "
                         "records, e.g. docs/results/recovery_retrieved.json docs/recovery.md recovery_retrieved)")
+    p.add_argument("--merge-recovery-variants", nargs="+", default=None, metavar=("OUT", "RESULTS"),
+                   help="collect the records of recovery-variant runs (train_recovery.py --results FILE, one file per "
+                        "variant) into OUT, each labelled 'variant' by its head and training config (a sweep table "
+                        "with --recovery-variant OUT DOC MARKER)")
     p.add_argument("--critic-variants", default=DEFAULT_CRITIC_VARIANTS,
                    help="the critic variants' offline Q-loss / F1 for Table 2 (default %(default)s)")
     p.add_argument("--agentic-diagnosis", default=DEFAULT_AGENTIC_DIAGNOSIS,
@@ -223,6 +246,13 @@ def main() -> None:
                    help="with --critic: intervention roots, one per training seed (default <runs>/intervention)")
     args = p.parse_args()
     methods = args.methods
+    if args.merge_recovery_variants:
+        out, *files = args.merge_recovery_variants
+        if not files:
+            p.error("--merge-recovery-variants OUT RESULTS [RESULTS ...]")
+        merged = merge_recovery_variants(files)
+        atomic_write_text(out, json.dumps(merged, indent=1) + "\n")
+        print(f"wrote {len(merged)} variant records to {out}")
     if args.export_figures:
         export_figures(args.runs, args.figure_data)
     if args.figures:

@@ -191,6 +191,8 @@ def format_recovery_tables(records: Sequence[Mapping]) -> str:
         | PickEggplant | 10 / 11,879 | 5 / 120 | 10 x 12 | 8 | 0.40 |
     """
     recs = sorted(records, key=lambda r: TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99)
+    if any("variant" in r for r in recs):  # a sweep of training variants on the same memories
+        return "\n".join(_sweep_table(recs))
     memory = [r for r in recs if "candidates" in r]  # the memory recipe's fields (shared by a task's heads)
     memory = [r for i, r in enumerate(memory) if r["task"] not in {m["task"] for m in memory[:i]}]
     policy = [r for r in recs if "recovery_rate" in r]  # the recovery recipe's fields
@@ -242,6 +244,28 @@ def recovery_target_met(record: Mapping) -> bool | None:
     if rate is None or expert is None or logged is None:
         return None
     return rate >= RECOVERY_TARGET_EXPERT_SHARE * expert and rate >= logged + RECOVERY_TARGET_LOGGED_MARGIN
+
+
+def _sweep_table(recs: Sequence[Mapping]) -> list[str]:
+    """One row per (variant, task): the rates with and without the memory goal against logged and expert."""
+    out = ["| variant | Task | head | segments (train) | chunk RMSE (raw) | recovery rate (goal) | / expert | "
+           "w/o goal | / expert | logged | expert (privileged) | target met (goal / w/o goal) |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in recs:
+        b = r.get("baselines", {})
+        rate, expert, no_goal = r.get("recovery_rate"), r.get("expert_rate"), b.get("no_goal")
+
+        def share(x):
+            return f"{x / expert:.2f}" if x is not None and expert else "–"
+
+        met = recovery_target_met(r)
+        met_ng = recovery_target_met({**r, "recovery_rate": no_goal})
+        flag = {None: "–", True: "yes", False: "no"}
+        out.append(f"| {r['variant']} | {r['task']} | {r.get('head', 'fast')} | {r.get('segments_train', '–')} | "
+                   f"{_f(r.get('chunk_rmse_raw'))} | **{_f(rate, '.2f')}** | {share(rate)} | {_f(no_goal, '.2f')} | "
+                   f"{share(no_goal)} | {_f(b.get('logged'), '.2f')} | {_f(expert, '.2f')} | "
+                   f"{flag[met]} / {flag[met_ng]} |")
+    return out
 
 
 def _policy_table(recs: Sequence[Mapping]) -> list[str]:
