@@ -83,10 +83,12 @@ def sacloss_stepper(state_dim: int, cta_ratio: int, batches) -> Callable[[], Non
     return step
 
 
-def fused_stepper(state_dim: int, cta_ratio: int, batches, compile: bool = True) -> Callable[[], None]:
-    """One :meth:`SACLearner.update` of the fused learner (HIL-SERL defaults)."""
+def fused_stepper(state_dim: int, cta_ratio: int, batches, compile: bool = True, num_critics: int = 2,
+                  num_min_qs: int | None = None) -> Callable[[], None]:
+    """One :meth:`SACLearner.update` of the fused learner (HIL-SERL defaults; RLPD's ensemble with ``num_critics``)."""
     actor, critic = make_sac_modules(Bounded(-1.0, 1.0, (ACTION_DIM,)), state_dim)
-    learner = SACLearner(actor, critic, SACConfig(cta_ratio=cta_ratio, compile=compile))
+    learner = SACLearner(actor, critic, SACConfig(cta_ratio=cta_ratio, compile=compile, num_qvalue_nets=num_critics,
+                                                  num_min_qs=num_min_qs))
     return lambda: learner.update(lambda n: next(batches))
 
 
@@ -138,6 +140,8 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--state-dim", type=int, default=44)
     p.add_argument("--no-compile", action="store_true", help="time the fused learner eagerly")
+    p.add_argument("--ensemble", type=int, nargs=2, default=None, metavar=("E", "K"),
+                   help="also time the fused learner with RLPD's ensemble: E critics, min over K drawn per update")
     p.add_argument("--json", action="store_true", help="print one JSON object of the timings on the last line")
     p.add_argument("--env-steps", type=int, default=0, help="also time a HIL-SERL run of this many env steps")
     p.add_argument("--task", default="PickEggplant")
@@ -151,6 +155,12 @@ def main() -> None:
     fused()  # compiles
     print(f"fused learner ready (first step incl. torch.compile: {time.perf_counter() - t0:.1f} s)")
     steppers = {"fused": fused, "sacloss": sacloss_stepper(args.state_dim, args.cta_ratio, itertools.cycle(pool))}
+    if args.ensemble:
+        e, k = args.ensemble
+        ens = fused_stepper(args.state_dim, args.cta_ratio, itertools.cycle(pool), compile=not args.no_compile,
+                            num_critics=e, num_min_qs=k)
+        ens()  # compiles
+        steppers["ensemble"] = ens
     sb3 = sb3_stepper(args.state_dim)
     if sb3 is None:
         print("stable-baselines3 not installed: sb3_ms skipped (dev-only: pip install stable-baselines3 --no-deps)")
@@ -160,6 +170,9 @@ def main() -> None:
     speedup = ms["sacloss"] / ms["fused"]
     print(f"bare SACLoss loop : {ms['sacloss']:7.2f} ms/update  (cta {args.cta_ratio}, {args.threads} thread(s))")
     print(f"SACLearner.update : {ms['fused']:7.2f} ms/update  speedup (SACLoss/ours) = {speedup:.2f}  (target >= 2)")
+    if "ensemble" in ms:
+        print(f"ensemble E={args.ensemble[0]} K={args.ensemble[1]} : {ms['ensemble']:7.2f} ms/update  "
+              f"= {ms['ensemble'] / ms['fused']:.2f} x the twin critic")
     if "sb3" in ms:
         print(f"SB3 SAC.train     : {ms['sb3']:7.2f} ms/gradient step (cta 1 semantics, no LayerNorm)")
     if args.env_steps:
@@ -175,7 +188,10 @@ def main() -> None:
     if args.json:
         print(json.dumps({"fused_ms": round(ms["fused"], 3), "torchrl_sacloss_ms": round(ms["sacloss"], 3),
                           "speedup": round(speedup, 3), "cta_ratio": args.cta_ratio, "threads": args.threads,
-                          "sb3_ms": round(ms["sb3"], 3) if "sb3" in ms else None}))
+                          "sb3_ms": round(ms["sb3"], 3) if "sb3" in ms else None,
+                          "ensemble_ms": round(ms["ensemble"], 3) if "ensemble" in ms else None,
+                          "ensemble_over_twin": round(ms["ensemble"] / ms["fused"], 3) if "ensemble" in ms else None,
+                          "ensemble": args.ensemble}))
 
 
 if __name__ == "__main__":
