@@ -89,6 +89,8 @@ def _with_targets(seg: TensorDict, tok: FASTTokenizer | None, vocab: int, max_le
                   ) -> tuple[TensorDict, float]:
     """The segments with the instruction and, for the token head (``tok``), the target token rows."""
     seg = seg.to_tensordict() if hasattr(seg, "to_tensordict") else seg
+    if seg.shape[0] == 0:  # an empty split (e.g. no validation windows): nothing to tokenize
+        return seg, 0.0
     seg.set(INSTRUCTION_EMBEDDING_KEY, instruction.expand(seg.shape[0], -1).clone())
     if tok is None:
         return seg, 0.0
@@ -236,16 +238,15 @@ def main() -> None:
                     len(test_chunks), tok.vocab_size, tok_report["rmse"], tok_report["tokens_per_chunk"])
         vocab = recovery_vocab_size(tok)
 
-    # 2. pi_rec and its w/o-goal ablation on every candidate segment
-    seg_train, trunc_train = _with_targets(TensorDict.load_memmap(os.path.join(args.memory, "segments_train")),
-                                           tok, vocab, args.max_len, instruction)
-    seg_val, trunc_val = _with_targets(TensorDict.load_memmap(os.path.join(args.memory, "segments_val")),
-                                       tok, vocab, args.max_len, instruction)
+    # 2. pi_rec and its w/o-goal ablation on every candidate segment (or the chosen segments)
     if args.segments == "expert_windows":
         seg_train, seg_val = (_expert_windows(ds, split, instruction, stride=args.window_stride)
                               for split in ("train", "val"))
     else:
-        seg_train, seg_val = (_select_segments(seg, ds, args.segments) for seg in (seg_train, seg_val))
+        seg_train, seg_val = (_select_segments(TensorDict.load_memmap(os.path.join(args.memory, f"segments_{split}"))
+                                               .to_tensordict(), ds, args.segments) for split in ("train", "val"))
+    seg_train, trunc_train = _with_targets(seg_train, tok, vocab, args.max_len, instruction)
+    seg_val, trunc_val = _with_targets(seg_val, tok, vocab, args.max_len, instruction)
     if args.weighting == "value_gain":
         for seg in (seg_train, seg_val):
             seg.set("sample_weight", _value_gain_weights(net, seg, args.awr_beta))
