@@ -22,7 +22,8 @@ import numpy as np
 from .metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
 
 __all__ = ["METHOD_ORDER", "PAPER_RETRIEVAL", "aggregate_records", "format_table1_runs", "format_seed_table",
-           "settings_note", "format_recovery_tables", "recovery_target_met", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
+           "settings_note", "format_recovery_tables", "recovery_target_met", "format_screening_table",
+           "run_levers", "SCREENING_SEEDS", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
            "critic_variant_metrics", "format_agentic_diagnosis", "format_agentic_table", "format_table2"]
 
 #: the row order of Table 1 (other methods follow in name order)
@@ -176,6 +177,59 @@ PAPER_RETRIEVAL: dict[str, tuple[int, float, float]] = {
     "WipeWhiteboard": (5529, 0.993, 0.365),
     "FoldTowel": (2360, 0.957, 0.339),
 }
+
+
+#: issue 22's screening seeds: the seed of each task that failed at the defaults
+SCREENING_SEEDS = {"PickEggplant": 2, "TubeInsertion": 0, "RAMInsertion": 1, "WipeWhiteboard": 0, "FoldTowel": 0}
+#: config keys of a run record that are bookkeeping, not levers
+_NOT_LEVERS = ("demo_path", "eval_every", "checkpoint_every", "progress_bar")
+
+
+def run_levers(record: Mapping) -> str:
+    """The non-default settings of a run record in words (``"defaults"`` when there are none).
+
+    Examples:
+        >>> run_levers({"config": {"demo_path": "d", "utd": 2.0, "sac": {"num_qvalue_nets": 10, "num_min_qs": 2}}})
+        'utd 2.0, sac.num_qvalue_nets 10, sac.num_min_qs 2'
+        >>> run_levers({"config": {"eval_every": 10000}})
+        'defaults'
+    """
+    parts = []
+    for k, v in (record.get("config") or {}).items():
+        if k in _NOT_LEVERS:
+            continue
+        if isinstance(v, Mapping):
+            parts += [f"{k}.{kk} {vv}" for kk, vv in v.items()]
+        else:
+            parts.append(f"{k} {v}")
+    return ", ".join(parts) or "defaults"
+
+
+def format_screening_table(runs: Sequence[Mapping], method: str = "hil_serl",
+                           seeds: Mapping[str, int] = SCREENING_SEEDS) -> str:
+    """The lever screening on the failing seeds: one row per run of ``method`` on a task's screening seed.
+
+    Each row: the levers (:func:`run_levers`), evaluation SR at each evaluation, final SR, IR and its
+    thirds, wall-clock and commit; the rows at the defaults are the baseline of their task.
+
+    Examples:
+        >>> runs = [{"method": "hil_serl", "task": "PickEggplant", "seed": 2, "sr": 0.1, "ir": 0.4,
+        ...          "ir_thirds": [0.5, 0.4, 0.3], "wall_clock_s": 900, "commit": "abc", "config": {},
+        ...          "evals": [{"env_step": 10000, "sr": 0.0}]}]
+        >>> format_screening_table(runs).splitlines()[2]
+        '| PickEggplant | 2 | defaults | 0 | 10 | 40.0 | 50 / 40 / 30 | 15 | abc |'
+    """
+    rows = [r for r in runs if r.get("method") == method and seeds.get(r.get("task")) == r.get("seed")]
+    rows.sort(key=lambda r: (TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99,
+                             run_levers(r) != "defaults", str(r.get("date", ""))))
+    out = ["| Task | seed | levers | eval SR by 10k steps (%) | final SR (%) | IR (%) | IR thirds (%) | "
+           "wall-clock (min) | commit |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        evals = " / ".join(f"{100 * e['sr']:.0f}" for e in r.get("evals", [])) or "–"
+        thirds = " / ".join(f"{100 * x:.0f}" for x in r.get("ir_thirds", [])) or "–"
+        out.append(f"| {r['task']} | {r['seed']} | {run_levers(r)} | {evals} | {100 * r['sr']:.0f} | "
+                   f"{100 * r['ir']:.1f} | {thirds} | {r.get('wall_clock_s', 0) / 60:.0f} | {r.get('commit', '–')} |")
+    return "\n".join(out)
 
 
 def _f(x, fmt: str = ".3f") -> str:
