@@ -52,3 +52,5 @@ def test_quickstart_recovery_runs():
     index = int(now["recovery_goal", "index"].reshape(-1)[0])
     assert 0 <= index < len(memory)
     assert now["recovery_chunk_valid"].dtype == torch.bool
+    assert bool(now["recovery_chunk_valid"].all())            # FAST decodes under the coefficient budget
+    assert tuple(namespace["flow_chunk"].shape) == (8, 7)      # the flow head: same keys, no tokenizer
