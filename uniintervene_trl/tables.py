@@ -309,7 +309,7 @@ def _sweep_table(recs: Sequence[Mapping]) -> list[str]:
         b = r.get("baselines", {})
         rate, expert, no_goal = r.get("recovery_rate"), r.get("expert_rate"), b.get("no_goal")
 
-        def share(x):
+        def share(x, expert=expert):
             return f"{x / expert:.2f}" if x is not None and expert else "–"
 
         met = recovery_target_met(r)

@@ -245,7 +245,8 @@ def test_recovery_policy_training_step(name, tmp_path):
     projection, the context MLP, the decoder and the head train."""
     from tensordict import TensorDict
 
-    from uniintervene_trl.modules.recovery_policy import RecoveryPolicy, RecoveryPolicyConfig
+    from uniintervene_trl.modules.recovery_config import RecoveryPolicyConfig
+    from uniintervene_trl.modules.recovery_policy import RecoveryPolicy
     from uniintervene_trl.modules.recovery_tokens import pad_token_sequences
     from uniintervene_trl.objectives.recovery import RecoveryLoss
 
@@ -282,7 +283,7 @@ def test_recovery_policy_training_step(name, tmp_path):
 
 def test_recovery_config_roundtrip_qwen3_vl():
     """The encoder settings (a tiny transformers config as a dict) survive to_dict / from dict."""
-    from uniintervene_trl.modules.recovery_policy import RecoveryPolicyConfig
+    from uniintervene_trl.modules.recovery_config import RecoveryPolicyConfig
 
     cfg = RecoveryPolicyConfig(obs_dim=STATE, goal=False, encoder="qwen3_vl", obs_mode="pixels",
                                encoder_kwargs=_tiny_kwargs("qwen3_vl"))

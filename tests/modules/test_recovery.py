@@ -374,12 +374,13 @@ def test_modules_recovery_reexports_the_split_modules():
     import uniintervene_trl.modules.recovery as facade
     from uniintervene_trl.modules import (
         recovery_actor,
+        recovery_config,
         recovery_heads,
         recovery_policy,
         recovery_tokens,
     )
 
-    homes = {name: mod for mod in (recovery_tokens, recovery_policy, recovery_heads, recovery_actor)
+    homes = {name: mod for mod in (recovery_tokens, recovery_config, recovery_policy, recovery_heads, recovery_actor)
              for name in mod.__all__}
     assert sorted(facade.__all__) == sorted(homes)
     for name in facade.__all__:

@@ -15,11 +15,10 @@ from tensordict import TensorDict
 
 from uniintervene_trl._keys import GOAL_KEY, INSTRUCTION_EMBEDDING_KEY
 from uniintervene_trl.modules.recovery_actor import RecoveryActor
+from uniintervene_trl.modules.recovery_config import RecoveryPolicyConfig, recovery_in_keys
 from uniintervene_trl.modules.recovery_policy import (
     RecoveryPolicy,
-    RecoveryPolicyConfig,
     load_recovery_policy,
-    recovery_in_keys,
     save_recovery_policy,
 )
 from uniintervene_trl.modules.recovery_tokens import pad_token_sequences

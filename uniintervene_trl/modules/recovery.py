@@ -49,15 +49,17 @@ Beside FAST, ``RecoveryPolicyConfig.head`` selects a continuous chunk head on th
 :class:`RecoveryActor` masks FAST decoding so that every chunk is valid by construction
 (:class:`CoefficientBudget`).
 
-The code lives in four modules, re-exported here: :mod:`~uniintervene_trl.modules.recovery_tokens`
-(the token layout helpers and the decoding budget), :mod:`~uniintervene_trl.modules.recovery_policy`
-(config, network, decoding, artifacts), :mod:`~uniintervene_trl.modules.recovery_heads` (the
+The code lives in five modules, re-exported here: :mod:`~uniintervene_trl.modules.recovery_tokens`
+(the token layout helpers and the decoding budget), :mod:`~uniintervene_trl.modules.recovery_config`
+(the config and the keys a policy reads), :mod:`~uniintervene_trl.modules.recovery_policy`
+(network, decoding, artifacts), :mod:`~uniintervene_trl.modules.recovery_heads` (the
 continuous heads) and :mod:`~uniintervene_trl.modules.recovery_actor` (:class:`RecoveryActor`).
 """
 
 from __future__ import annotations
 
 from .recovery_actor import RecoveryActor
+from .recovery_config import RecoveryPolicyConfig, recovery_in_keys
 from .recovery_heads import (
     ChunkRegressionHead,
     FlowMatchingHead,
@@ -67,9 +69,7 @@ from .recovery_heads import (
 from .recovery_policy import (
     RecoveryInputs,
     RecoveryPolicy,
-    RecoveryPolicyConfig,
     load_recovery_policy,
-    recovery_in_keys,
     save_recovery_policy,
 )
 from .recovery_tokens import (

@@ -75,7 +75,7 @@ class RecoveryActor(TensorDictModuleBase):
         ...         for j, s in enumerate(seqs):
         ...             out[j].flat[: min(len(s), 56)] = s[:56]
         ...         return out, valid
-        >>> from uniintervene_trl.modules.recovery_policy import RecoveryPolicyConfig
+        >>> from uniintervene_trl.modules.recovery_config import RecoveryPolicyConfig
         >>> cfg = RecoveryPolicyConfig(obs_dim=3, goal=False, vocab_size=4, width=16, ff_dim=32, context_hidden=(16,))
         >>> actor = RecoveryActor(RecoveryPolicy(cfg), Tok())
         >>> td = actor(TensorDict({"observation": torch.zeros(3)}, []))

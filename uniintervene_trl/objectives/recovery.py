@@ -65,7 +65,7 @@ class RecoveryLoss(KeyedLossModule):
         sequence_accuracy: also report ``sequence_accuracy``.
 
     Examples:
-        >>> from uniintervene_trl.modules.recovery_policy import RecoveryPolicyConfig
+        >>> from uniintervene_trl.modules.recovery_config import RecoveryPolicyConfig
         >>> from uniintervene_trl.modules.recovery_tokens import pad_token_sequences
         >>> cfg = RecoveryPolicyConfig(obs_dim=3, goal=False, vocab_size=10, max_len=6, width=16, ff_dim=32,
         ...                            context_hidden=(16,))

@@ -20,7 +20,8 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 
 from ..modules.recovery_actor import RecoveryActor
-from ..modules.recovery_policy import RecoveryPolicy, RecoveryPolicyConfig
+from ..modules.recovery_config import RecoveryPolicyConfig
+from ..modules.recovery_policy import RecoveryPolicy
 from ..objectives.recovery import RecoveryLoss
 
 __all__ = ["evaluate_recovery_policy", "train_recovery_policy"]
