@@ -190,7 +190,10 @@ def _default_settings() -> dict:
 def variant_label(record: dict) -> str:
     """A recovery record's training variant in words, from its ``recovery_config``."""
     c = record.get("recovery_config", {})
-    parts = [f"segments {c.get('segments', 'all')}", f"goal {c.get('goal_source', 'hindsight')}"]
+    segments = c.get("segments", "all")
+    if segments == "expert_windows":
+        segments += f" (stride {c.get('window_stride', 2)})"
+    parts = [f"segments {segments}", f"goal {c.get('goal_source', 'hindsight')}"]
     if c.get("weighting", "uniform") != "uniform":
         parts.append(f"{c['weighting']} (beta {c.get('awr_beta')})")
     return ", ".join(parts)
