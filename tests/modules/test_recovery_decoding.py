@@ -95,6 +95,15 @@ def test_sampled_decoding_is_valid_and_seeded(tok):
         policy.generate(obs, budget=budget, sample=True, temperature=0.0)
 
 
+def test_actor_decodes_unconstrained_when_the_rows_are_too_short(tok, caplog):
+    short = _untrained(tok, 0, max_len=1)                 # only the forced EOS fits
+    with caplog.at_level("WARNING"):
+        actor = RecoveryActor(short, tok)
+    assert actor.budget is None and "cannot hold 56 coefficients" in caplog.text
+    td = actor(TensorDict({"observation": torch.zeros(2, 5)}, [2]))
+    assert td["recovery_chunk"].shape == (2, H, D) and not td["recovery_chunk_valid"].any()
+
+
 def test_budget_refuses_rows_too_short_and_foreign_vocabularies(tok):
     short = _untrained(tok, 0, max_len=1)
     budget = CoefficientBudget(tok.token_lengths, H * D, short.config.vocab_size)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from typing import Any
 
@@ -20,6 +21,8 @@ from .recovery_policy import RecoveryPolicy
 from .recovery_tokens import CoefficientBudget, strip_token_sequences
 
 __all__ = ["RecoveryActor"]
+
+logger = logging.getLogger(__name__)
 
 
 class RecoveryActor(TensorDictModuleBase):
@@ -40,7 +43,8 @@ class RecoveryActor(TensorDictModuleBase):
     ``constrained`` (the default), decoding is masked by a
     :class:`~uniintervene_trl.modules.recovery_tokens.CoefficientBudget` of ``H * D``
     coefficients, so every decode is valid by construction; the fallback above then only
-    serves tokens from elsewhere (:meth:`decode_tokens`).
+    serves tokens from elsewhere (:meth:`decode_tokens`). A policy whose ``max_len`` cannot hold
+    ``H * D`` coefficients with that tokenizer decodes unconstrained (a logged warning).
 
     A policy with a continuous head (``head="l1"`` or ``"flow"``) needs no tokenizer (pass
     ``None``): its chunk is regressed or integrated (:meth:`RecoveryPolicy.predict_chunk`),
@@ -115,7 +119,13 @@ class RecoveryActor(TensorDictModuleBase):
         lengths = getattr(tokenizer, "token_lengths", None)
         if constrained and lengths is not None and not cfg.continuous:
             h, d = self.chunk_shape
-            self.budget = CoefficientBudget(lengths, h * d, cfg.vocab_size)
+            budget = CoefficientBudget(lengths, h * d, cfg.vocab_size)
+            if budget.positions_needed() > cfg.max_len:  # the budget cannot hold: decode as before, say why
+                logger.warning("RecoveryActor: the policy's %d token positions cannot hold %d coefficients with this "
+                               "tokenizer (the shortest valid row takes %d): decoding unconstrained, invalid rows "
+                               "take the tokenizer's fallback", cfg.max_len, h * d, budget.positions_needed())
+            else:
+                self.budget = budget
         self.in_keys = in_keys
         self.out_keys = ([] if cfg.continuous else [RECOVERY_TOKENS_KEY]) + [
             RECOVERY_CHUNK_KEY, RECOVERY_CHUNK_VALID_KEY] + ([RECOVERY_LOGITS_KEY] if write_logits else [])
