@@ -247,4 +247,4 @@ class CoefficientBudget:
              ) -> torch.Tensor:
         """:meth:`allowed` as additive logits: 0 where open, ``-inf`` where closed."""
         ok = self.allowed(used, position, length)
-        return torch.zeros(ok.shape, dtype=dtype, device=ok.device).masked_fill_(~ok, float("-inf"))
+        return torch.where(ok, 0.0, float("-inf")).to(dtype)

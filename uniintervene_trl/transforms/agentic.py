@@ -260,36 +260,27 @@ class AgenticIntervention(Transform):
             self.register_buffer(name, None, persistent=False)
         self._pending: dict[str, torch.Tensor] | None = None
         self._root_action: torch.Tensor | None = None
-        self._operators: list | None = None  # the simulated operators under the parent env, found once
+        self._operator: Callable[[bool], None] | bool | None = None  # None: not looked up yet
 
     # ------------------------------------------------------------------ the operator
-    def _operator_wrappers(self) -> list:
-        """Per env (flat order), the ``set_agentic_active`` of its simulated operator, or ``None``.
+    def _operator_setter(self) -> Callable[[bool], None] | None:
+        """The ``set_agentic_active`` of the simulated operator under the parent env, or ``None`` (found once).
 
-        Found once, through Gymnasium's public ``get_wrapper_attr`` on the Gym env under the
+        Looked up through Gymnasium's public ``get_wrapper_attr`` on the Gym env under the
         parent's ``GymWrapper`` (TorchRL forwards the call). Batched parents (``SerialEnv``,
         ``ParallelEnv``) are not searched: their operators never see the flag, so
         ``pause_during_agentic`` needs single envs (the HIL trainer's default; with
         ``num_workers > 1`` each collector worker holds a single env and its own transform).
         """
-        if self._operators is None:
-            base = self.parent.base_env
-            setter = None
+        if self._operator is None:
+            base, setter = self.parent.base_env, False  # False: looked up, none there
             if self.parent.batch_size.numel() == 1 and hasattr(base, "get_wrapper_attr"):
                 try:
                     setter = base.get_wrapper_attr("set_agentic_active")
                 except AttributeError:  # no operator in the chain
-                    setter = None
-            self._operators = [setter]
-        return self._operators
-
-    def _notify_operators(self, active: torch.Tensor) -> None:
-        ops = self._operator_wrappers()
-        if len(ops) != active.numel():
-            return
-        for setter, flag in zip(ops, active.tolist()):
-            if setter is not None:
-                setter(flag)
+                    pass
+            self._operator = setter
+        return self._operator or None
 
     # ------------------------------------------------------------------ state
     def _init_state(self, n: int, action_dim: int, device, dtype) -> None:
@@ -319,14 +310,16 @@ class AgenticIntervention(Transform):
         with torch.no_grad():
             return self.value_fn(td).reshape(n).to(torch.float32)
 
-    def _thresholds(self) -> torch.Tensor:
-        """Per env, the score threshold of this step: ``threshold``, lowered right after a chunk / in a stall."""
-        thr = torch.full(self._cursor.shape, self.threshold, device=self._cursor.device)
+    def _thresholds(self, idx: torch.Tensor) -> torch.Tensor | float:
+        """The score threshold of the envs ``idx`` this step: ``threshold``, lowered right after a chunk / in a stall."""
+        if self.rechunk_threshold is None and self.stall_threshold is None:
+            return self.threshold
+        thr = torch.full((idx.numel(),), self.threshold, device=self._cursor.device)
         if self.rechunk_threshold is not None:
-            thr = torch.where(self._after_chunk, torch.minimum(thr, torch.tensor(self.rechunk_threshold)), thr)
+            thr = torch.where(self._after_chunk[idx], min(self.threshold, self.rechunk_threshold), thr)
         if self.stall_threshold is not None:
-            rise = self._hist[:, -1] - self._hist[:, -1 - self.stall_window]
-            thr = torch.where(rise < self.stall_min_rise, torch.minimum(thr, torch.tensor(self.stall_threshold)), thr)
+            rise = self._hist[idx, -1] - self._hist[idx, -1 - self.stall_window]
+            thr = torch.where(rise < self.stall_min_rise, thr.clamp_max(self.stall_threshold), thr)
         return thr
 
     def _normalized_history(self) -> torch.Tensor:
@@ -432,14 +425,16 @@ class AgenticIntervention(Transform):
             score[idx] = s
             for key, buf in recorded.items():
                 buf[idx] = out.get(key).reshape(-1).to(torch.float32).to(dev)
-            fire = s >= self._thresholds()[idx]
+            fire = s >= self._thresholds(idx)
             if bool(fire.any()):
                 fidx = idx[fire]
                 fired[fidx] = self._start_chunks(flat, fidx)
         # cooldown runs on idle steps that did not start a chunk
         self._cool = torch.where(idle & ~fired, (self._cool - 1).clamp_min(0), self._cool)
         active = self._cursor < H
-        self._notify_operators(active)
+        setter = self._operator_setter()
+        if setter is not None:  # a single env: tell its operator whether this step is agentic
+            setter(bool(active[0]))
         pos = self._cursor.clamp_max(H - 1)
         step_action = self._chunk[torch.arange(n, device=dev), pos]
         executed = torch.where(active[:, None], step_action, policy.to(step_action.dtype))
