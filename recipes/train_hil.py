@@ -21,6 +21,11 @@ TorchRL ``MultiSyncCollector`` over N env processes (``--worker-frames`` steps e
 then the learner steps and a weight sync); the default, 1, collects in this process and is
 exactly resumable.
 
+``--human-device spacemouse|gamepad|keyboard`` puts a person in the loop instead of the simulated
+operator (HIL-SERL or UniIntervene alike; the MuJoCo viewer shows who acts, the progress and, for
+agentic methods, the value and ``s_int``; steps run at the 10 Hz control rate); see the README's
+"Drive it yourself".
+
 ``--rerun PATH`` writes every ``--rerun-every``-th training episode to a rerun recording (the
 TCP path and limits, the value / ``s_int`` / ``R_hat`` / risk of agentic methods, who acted,
 privileged progress, retrieved goals and executed chunks; cameras where the observation mode
@@ -39,6 +44,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import ur7e_envs  # noqa: E402
 from ur7e_envs.operator import OperatorConfig  # noqa: E402
+from ur7e_envs.teleop import DEVICES  # noqa: E402
 from ur7e_envs.types import OBS_MODES  # noqa: E402
 
 from uniintervene_trl.objectives import SACConfig  # noqa: E402
@@ -75,6 +81,11 @@ CONFIG_FLAGS: list[tuple[str, type, str, object, tuple | None, str]] = [
     ("--num-min-qs", SACConfig, "num_min_qs", int, None,
      "target members, drawn at random per update, whose min backs up (RLPD: 2; default all)"),
     ("--learner", SACConfig, "impl", str, ("fused", "torchrl"), "SAC learner implementation"),
+    ("--human-device", HILConfig, "human_device", str, DEVICES,
+     "a person is the operator, through this device (scripted: --human-script); default: the simulated operator"),
+    ("--human-script", HILConfig, "human_script", str, None, "JSON-lines input sequence of --human-device scripted"),
+    ("--human-view", HILConfig, "human_view", BOOL, None, "open the MuJoCo viewer with the overlay (a person)"),
+    ("--human-realtime", HILConfig, "human_realtime", BOOL, None, "pace training at the 10 Hz control rate (a person)"),
 ]
 
 

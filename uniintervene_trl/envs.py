@@ -148,6 +148,7 @@ def make_gym_env(
     operator=False,
     max_episode_steps: int | None = None,
     episode_seeding: tuple[int, ...] | None = None,
+    gym_wrappers: Sequence[Callable] = (),
     **task_kwargs,
 ):
     """The Gymnasium env of a task, wrapped with the operator (or the info-only wrapper).
@@ -157,11 +158,14 @@ def make_gym_env(
         obs_mode: ``"state"``, ``"pixels"`` or ``"state+pixels"``.
         image_size: camera resolution in pixel modes.
         operator: ``False`` (no takeovers, info keys only), ``True`` (default
-            :class:`~ur7e_envs.operator.OperatorConfig`) or an ``OperatorConfig``.
+            :class:`~ur7e_envs.operator.OperatorConfig`), an ``OperatorConfig``, or an operator
+            object (a person: :class:`~ur7e_envs.teleop.HumanOperator`).
         max_episode_steps: override of the task horizon.
         episode_seeding: ``(run seed, first episode index[, stride])``: reset episode ``k``
             with a seed derived from both (:class:`~ur7e_envs.wrappers.EpisodeSeeding`), for
             exactly resumable training runs.
+        gym_wrappers: callables ``env -> env`` applied outside the operator wrapper, innermost
+            first (a person's pacing and viewer: :func:`ur7e_envs.teleop.teleop_wrappers`).
         **task_kwargs: passed to the task constructor.
     """
     import ur7e_envs
@@ -174,20 +178,25 @@ def make_gym_env(
     env = ur7e_envs.make(task, **kwargs)
     if operator is False or operator is None:
         env = InterventionInfoWrapper(env)
+    elif operator is True or isinstance(operator, OperatorConfig):
+        env = OperatorWrapper(env, OperatorConfig() if operator is True else operator)
+    elif callable(getattr(operator, "command", None)):  # an operator object (a person)
+        env = OperatorWrapper(env, operator=operator)
     else:
-        config = OperatorConfig() if operator is True else operator
-        if not isinstance(config, OperatorConfig):
-            raise TypeError(f"operator must be a bool or an OperatorConfig, got {type(operator).__name__}")
-        env = OperatorWrapper(env, config)
+        raise TypeError(f"operator must be a bool, an OperatorConfig or an operator object, got "
+                        f"{type(operator).__name__}")
+    for wrap in gym_wrappers:
+        env = wrap(env)
     # outermost, so that the operator's noise is re-seeded from the episode seed as well
     return EpisodeSeeding(env, *episode_seeding) if episode_seeding is not None else env
 
 
 def _single_env(task, obs_mode, image_size, operator, max_episode_steps, device, episode_seeding,
-                task_kwargs) -> EnvBase:
+                gym_wrappers, task_kwargs) -> EnvBase:
     genv = make_gym_env(
         task, obs_mode, image_size=image_size, operator=operator,
-        max_episode_steps=max_episode_steps, episode_seeding=episode_seeding, **task_kwargs,
+        max_episode_steps=max_episode_steps, episode_seeding=episode_seeding, gym_wrappers=gym_wrappers,
+        **task_kwargs,
     )
     env = GymWrapper(genv, device=device)
     env.set_info_dict_reader(InfoReader())
@@ -207,6 +216,7 @@ def make_env(
     device: str | torch.device = "cpu",
     transforms: Sequence[Transform] = (),
     episode_seeding: tuple[int, ...] | None = None,
+    gym_wrappers: Sequence[Callable] = (),
     **task_kwargs,
 ) -> TransformedEnv:
     """A TorchRL env of a UR7e task with the standard transforms.
@@ -218,8 +228,9 @@ def make_env(
         parallel: with ``num_envs > 1``, ``ParallelEnv`` (worker processes) instead of
             ``SerialEnv``.
         image_size: camera resolution in pixel modes.
-        operator: ``False``, ``True`` or an :class:`~ur7e_envs.operator.OperatorConfig`:
-            the simulated human takes over inside each env (its takeovers appear as
+        operator: ``False``, ``True``, an :class:`~ur7e_envs.operator.OperatorConfig` or an
+            operator object (a person, :class:`~ur7e_envs.teleop.HumanOperator`; single env only):
+            the (simulated) human takes over inside each env (its takeovers appear as
             ``("next", "intervener") == Intervener.HUMAN`` (2) and ``("next", "executed_action")``).
         max_episode_steps: override of the task horizon.
         seed: seed the env(s) (``env.set_seed``).
@@ -228,6 +239,7 @@ def make_env(
             intervention transform, which should come last).
         episode_seeding: ``(run seed, first episode index[, stride])`` for per-episode seeds (single
             env only; see :func:`make_gym_env`).
+        gym_wrappers: Gymnasium wrappers outside the operator (see :func:`make_gym_env`).
         **task_kwargs: passed to the task constructor.
 
     Examples:
@@ -240,8 +252,10 @@ def make_env(
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
     if episode_seeding is not None and num_envs != 1:
         raise ValueError("episode_seeding is supported with num_envs=1 only")
+    if num_envs != 1 and (gym_wrappers or callable(getattr(operator, "command", None))):
+        raise ValueError("an operator object (a person) and gym_wrappers need num_envs=1: one person, one env")
     args = (task, obs_mode, image_size, operator, max_episode_steps, device, episode_seeding,
-            dict(task_kwargs))
+            tuple(gym_wrappers), dict(task_kwargs))
 
     def create() -> EnvBase:
         return _single_env(*args)

@@ -274,6 +274,11 @@ class SimulatedOperator:
         self.reference, self.clock, self.paused_steps = p, 0, 0
         self.best = max(self.best, p)
 
+    def command(self, env: gym.Env) -> np.ndarray | None:
+        """The operator's action for the next step (the expert through the SpaceMouse model) while
+        it intervenes, ``None`` while the policy acts (the interface :class:`OperatorWrapper` calls)."""
+        return self.act(env.unwrapped.expert_action()) if self.intervening else None
+
     def act(self, expert_action: np.ndarray) -> np.ndarray:
         """The operator's SpaceMouse action given the expert's action."""
         cfg = self.config
@@ -319,16 +324,22 @@ class InterventionInfoWrapper(gym.Wrapper):
 
 
 class OperatorWrapper(InterventionInfoWrapper):
-    """Gymnasium wrapper in which the simulated operator takes over from the policy.
+    """Gymnasium wrapper in which the operator (simulated, or a person) takes over from the policy.
 
-    While the operator intervenes the env executes the operator's action (the expert through
-    the SpaceMouse model) instead of the policy's. ``info`` reports ``intervener`` (0 policy,
-    2 human), ``policy_action``, ``executed_action``, ``operator_phase`` and
-    ``operator_takeovers`` (takeovers so far in the episode).
+    While the operator intervenes the env executes the operator's action (the simulated
+    operator's: the expert through the SpaceMouse model; a person's: their device's input,
+    :class:`~ur7e_envs.teleop.HumanOperator`) instead of the policy's. ``info`` reports
+    ``intervener`` (0 policy, 2 human), ``policy_action``, ``executed_action``,
+    ``operator_phase`` and ``operator_takeovers`` (takeovers so far in the episode). With a
+    person, ``human_done`` / ``human_reset`` report their requests; a reset request ends the
+    episode (``truncated``).
 
     Args:
         env: a UR7e task env (must provide ``env.unwrapped.expert_action()``).
-        config: the operator's parameters.
+        config: the simulated operator's parameters (ignored when ``operator`` is given).
+        operator: the operator object (default: a :class:`SimulatedOperator` with ``config``);
+            anything with ``reset(seed)``, ``command(env)``, ``observe(progress, unsafe,
+            success)``, ``phase``, ``takeovers`` and ``agentic_active``.
 
     Examples:
         >>> import numpy as np, ur7e_envs
@@ -340,14 +351,18 @@ class OperatorWrapper(InterventionInfoWrapper):
         2
     """
 
-    def __init__(self, env: gym.Env, config: OperatorConfig | None = None):
+    def __init__(self, env: gym.Env, config: OperatorConfig | None = None, operator=None):
         super().__init__(env)
-        if not hasattr(env.unwrapped, "expert_action"):
-            raise TypeError("OperatorWrapper needs an env with an expert_action() method")
-        self.operator = SimulatedOperator(config)
+        if operator is None:
+            if not hasattr(env.unwrapped, "expert_action"):
+                raise TypeError("OperatorWrapper needs an env with an expert_action() method")
+            operator = SimulatedOperator(config)
+        elif config is not None:
+            raise ValueError("OperatorWrapper takes a config or an operator, not both")
+        self.operator = operator
 
     @property
-    def config(self) -> OperatorConfig:
+    def config(self):
         return self.operator.config
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -359,6 +374,9 @@ class OperatorWrapper(InterventionInfoWrapper):
     def _operator_info(self, info: dict) -> dict:
         info["operator_phase"] = int(self.operator.phase)
         info["operator_takeovers"] = int(self.operator.takeovers)
+        if hasattr(self.operator, "done_requested"):  # a person: their requests
+            info["human_done"] = bool(self.operator.done_requested)
+            info["human_reset"] = bool(self.operator.reset_requested)
         return info
 
     def set_agentic_active(self, active: bool) -> None:
@@ -372,13 +390,17 @@ class OperatorWrapper(InterventionInfoWrapper):
 
     def step(self, action):
         policy_action = validate_action(action)
-        human = self.operator.intervening
-        executed = self.operator.act(self.env.unwrapped.expert_action()) if human else policy_action
+        command = self.operator.command(self.env)
+        human = command is not None
+        executed = validate_action(command) if human else policy_action
         obs, reward, terminated, truncated, info = self.env.step(executed)
         info = self._tag(info, policy_action, executed, HUMAN if human else POLICY)
         self.operator.observe(info["progress"], bool(info.get("unsafe", False)), bool(info["success"]))
         self.operator.agentic_active = False
-        return obs, reward, terminated, truncated, self._operator_info(info)
+        info = self._operator_info(info)
+        if info.get("human_reset", False):
+            truncated = True
+        return obs, reward, terminated, truncated, info
 
     def config_dict(self) -> dict[str, Any]:
         return asdict(self.config)

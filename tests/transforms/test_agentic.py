@@ -461,3 +461,39 @@ if __name__ == "__main__":
     import sys
 
     pytest.main([__file__, "--capture", "no", "--exitfirst"] + sys.argv[1:])
+
+
+def test_a_persons_viewer_shows_the_trigger():
+    """The transform pushes who acts, V and s_int to the viewer of a person in the loop."""
+    from ur7e_envs.teleop import HumanOperator, ScriptedDevice, TeleopViewer
+
+    shown = []
+
+    class Handle:
+        def lock(self):
+            import threading
+
+            return threading.Lock()
+
+        def set_texts(self, texts):
+            shown.append(texts[0][3].splitlines())
+
+        def sync(self):
+            pass
+
+        def is_running(self):
+            return True
+
+        def close(self):
+            pass
+
+    device = ScriptedDevice([{}, {}, {"twist": [0, 0, 1, 0, 0, 0]}])
+    viewer = lambda e: TeleopViewer(e, device, launch=lambda *a, **k: Handle())  # noqa: E731
+    env = make_env("Reach", operator=HumanOperator(device), gym_wrappers=[viewer], transforms=[agentic(score=1.0)],
+                   seed=0)
+    shown.clear()  # the resets of make_env's seeding
+    td = env.rollout(3, policy)
+    assert col(td, "intervener") == [1, 1, 2]
+    # shown after the reset and each step: agentic steps with s_int (the trigger fired on the first), then the person
+    assert shown[1][0] == "AGENTIC" and shown[1][-1] == "1.00  FIRED" and shown[2][-1] == "-"
+    assert shown[3][0] == "HUMAN"

@@ -85,6 +85,13 @@ class HILConfig:
             weights reach the workers between rounds.
         agentic: :class:`~uniintervene_trl.trainers.methods.AgenticConfig` overrides of an
             agentic method (artifact paths, ``score``, ``threshold``, ``agent_to_demo``...).
+        human_device: a person is the operator instead of the simulated one, through this device
+            (``"spacemouse"``, ``"gamepad"``, ``"keyboard"``, or ``"scripted"``: a recorded input
+            sequence, ``human_script``); ``None`` (default): the simulated operator. Needs
+            ``num_workers == 1`` and a method with an operator (:mod:`ur7e_envs.teleop`).
+        human_script: the scripted device's JSON-lines input file (replayed in a loop).
+        human_view: open the MuJoCo viewer with the overlay (the keyboard needs it).
+        human_realtime: pace training steps at the control rate (10 Hz) for the person.
     """
 
     task: str = "PickEggplant"
@@ -116,10 +123,27 @@ class HILConfig:
     num_workers: int = 1
     worker_frames: int = 50
     agentic: dict = field(default_factory=dict)
+    human_device: str | None = None
+    human_script: str | None = None
+    human_view: bool = True
+    human_realtime: bool = True
 
     def __post_init__(self):
         if self.num_workers < 1:
             raise ValueError(f"HILConfig.num_workers must be >= 1, got {self.num_workers}")
+        if self.human_device is not None:
+            from ur7e_envs.teleop import DEVICES
+
+            if self.human_device not in DEVICES:
+                raise ValueError(f"HILConfig.human_device must be one of {', '.join(DEVICES)}, got {self.human_device!r}")
+            if self.num_workers != 1:
+                raise ValueError("HILConfig.human_device needs num_workers=1 (one person drives one env)")
+            if self.human_device == "scripted" and not self.human_script:
+                raise ValueError("HILConfig.human_device='scripted' needs human_script (a JSON-lines input file)")
+            if self.human_device == "keyboard" and not self.human_view:
+                raise ValueError("HILConfig.human_device='keyboard' reads the viewer's keys: it needs human_view=True")
+        elif self.human_script is not None:
+            raise ValueError("HILConfig.human_script is given without human_device='scripted'")
         if self.obs_scaling not in ("none", "demos"):
             raise ValueError(f"HILConfig.obs_scaling must be 'none' or 'demos', got {self.obs_scaling!r}")
         if self.obs_scaling == "demos" and not self.demo_path:

@@ -156,6 +156,7 @@ class HILTrainer:
                 json.dump(cfg.to_dict(), f, indent=2)
         self.logger = get_logger(cfg.logger, logger_name=run_dir, experiment_name="logs")
         self._collector: Collector | MultiSyncCollector | None = None
+        self._human = None  # (HumanOperator, wrappers) of a person in the loop (HILConfig.human_device)
         self._partial: list[list[TensorDictBase]] = []  # per worker: steps of its episode in flight
         self._worker_episode: list[int] = []  # per worker: index of its episode in flight
         self._ready: list[TensorDictBase] = []  # stored episodes collect_episode has not returned yet
@@ -171,10 +172,28 @@ class HILTrainer:
         from ur7e_envs.operator import OperatorConfig
 
         op = OperatorConfig(**self.config.operator) if self.method.operator else False
+        wrappers: list = []
+        if self.config.human_device is not None:  # a person instead of the simulated operator
+            op, wrappers = self._human_operator()
         extra = self.method.transforms(self) if self.method.transforms else []
         return functools.partial(make_env, self.config.task, self.config.obs_mode, image_size=self.config.image_size,
                                  operator=op, episode_seeding=(self.config.seed, first_episode, stride),
-                                 transforms=extra, **self.config.env_kwargs)
+                                 transforms=extra, gym_wrappers=wrappers, **self.config.env_kwargs)
+
+    def _human_operator(self):
+        """The person's operator and wrappers (pacing, viewer), built once per trainer."""
+        if not self.method.operator:
+            raise ValueError(f"method {self.config.method!r} runs without an operator: a human device has nothing "
+                             "to drive")
+        if self._human is None:
+            from ur7e_envs.teleop import HumanOperator, make_device, teleop_wrappers
+
+            cfg = self.config
+            loop = {"loop": True} if cfg.human_device == "scripted" else {}  # a script replays every episode
+            device = make_device(cfg.human_device, script=cfg.human_script, **loop)
+            wrappers = teleop_wrappers(device, view=cfg.human_view, realtime=cfg.human_realtime)
+            self._human = (HumanOperator(device), wrappers)
+        return self._human
 
     @property
     def collector(self) -> Collector | MultiSyncCollector:
@@ -362,6 +381,10 @@ class HILTrainer:
                 "final_eval": final_eval, "evals": self.evals}
 
     def close(self) -> None:
+        human = getattr(self, "_human", None)
+        if human is not None:
+            self._human = None
+            human[0].device.close()
         if self._collector is not None:
             collector, self._collector = self._collector, None
             collector.shutdown()

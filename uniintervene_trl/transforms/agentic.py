@@ -260,27 +260,29 @@ class AgenticIntervention(Transform):
             self.register_buffer(name, None, persistent=False)
         self._pending: dict[str, torch.Tensor] | None = None
         self._root_action: torch.Tensor | None = None
-        self._operator: Callable[[bool], None] | bool | None = None  # None: not looked up yet
+        self._wrapper_methods: dict[str, Callable | None] = {}  # looked up once per name
 
     # ------------------------------------------------------------------ the operator
-    def _operator_setter(self) -> Callable[[bool], None] | None:
-        """The ``set_agentic_active`` of the simulated operator under the parent env, or ``None`` (found once).
+    def _wrapper_method(self, name: str) -> Callable | None:
+        """A method of a Gym wrapper under the parent env (``None`` if there is none; found once).
 
-        Looked up through Gymnasium's public ``get_wrapper_attr`` on the Gym env under the
-        parent's ``GymWrapper`` (TorchRL forwards the call). Batched parents (``SerialEnv``,
-        ``ParallelEnv``) are not searched: their operators never see the flag, so
-        ``pause_during_agentic`` needs single envs (the HIL trainer's default; with
-        ``num_workers > 1`` each collector worker holds a single env and its own transform).
+        ``set_agentic_active`` (the operator: with ``pause_during_agentic`` its stagnation clock
+        stands still on agentic steps) and ``set_agentic_readout`` (a person's viewer: it shows the
+        value and ``s_int``). Looked up through Gymnasium's public ``get_wrapper_attr`` on the Gym
+        env under the parent's ``GymWrapper`` (TorchRL forwards the call). Batched parents
+        (``SerialEnv``, ``ParallelEnv``) are not searched: their wrappers never see the calls, so
+        both need single envs (the HIL trainer's default; with ``num_workers > 1`` each
+        collector worker holds a single env and its own transform).
         """
-        if self._operator is None:
-            base, setter = self.parent.base_env, False  # False: looked up, none there
+        if name not in self._wrapper_methods:
+            base, method = self.parent.base_env, None
             if self.parent.batch_size.numel() == 1 and hasattr(base, "get_wrapper_attr"):
                 try:
-                    setter = base.get_wrapper_attr("set_agentic_active")
-                except AttributeError:  # no operator in the chain
+                    method = base.get_wrapper_attr(name)
+                except AttributeError:  # no such wrapper in the chain
                     pass
-            self._operator = setter
-        return self._operator or None
+            self._wrapper_methods[name] = method
+        return self._wrapper_methods[name]
 
     # ------------------------------------------------------------------ state
     def _init_state(self, n: int, action_dim: int, device, dtype) -> None:
@@ -432,9 +434,12 @@ class AgenticIntervention(Transform):
         # cooldown runs on idle steps that did not start a chunk
         self._cool = torch.where(idle & ~fired, (self._cool - 1).clamp_min(0), self._cool)
         active = self._cursor < H
-        setter = self._operator_setter()
+        setter = self._wrapper_method("set_agentic_active")
         if setter is not None:  # a single env: tell its operator whether this step is agentic
             setter(bool(active[0]))
+        readout = self._wrapper_method("set_agentic_readout")
+        if readout is not None:  # a person's viewer: what the trigger sees on this step
+            readout(bool(active[0]), float(self._hist[0, -1]), float(score[0]), bool(fired[0]))
         pos = self._cursor.clamp_max(H - 1)
         step_action = self._chunk[torch.arange(n, device=dev), pos]
         executed = torch.where(active[:, None], step_action, policy.to(step_action.dtype))
