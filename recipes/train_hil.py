@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import os
 import time
 
@@ -172,6 +173,9 @@ def _training_views(args: argparse.Namespace, env_kwargs: dict, hil_kw: dict):
 def main() -> None:
     p = build_parser()
     args = p.parse_args()
+    if args.human_device is not None:  # a person: show the device and pacing lines (overruns per episode)
+        logging.basicConfig(format="%(message)s")
+        logging.getLogger("ur7e_envs.teleop").setLevel(logging.INFO)
     hil_kw, sac_kw = config_overrides(p, args)
     env_kwargs = _json_dict(p, "--env-kwargs", args.env_kwargs)
     if args.operator is not None:

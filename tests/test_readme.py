@@ -54,3 +54,11 @@ def test_quickstart_recovery_runs():
     assert now["recovery_chunk_valid"].dtype == torch.bool
     assert bool(now["recovery_chunk_valid"].all())            # FAST decodes under the coefficient budget
     assert tuple(namespace["flow_chunk"].shape) == (8, 7)      # the flow head: same keys, no tokenizer
+
+
+def test_drive_it_yourself_runs():
+    code = _blocks()[4]
+    assert "make_teleop_env" in code and "ScriptedDevice" in code
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)  # noqa: S102
+    assert namespace["who"] == [0, 2, 2, 0]
