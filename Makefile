@@ -12,7 +12,7 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[dev,vlm,teleop]"  # vlm: the backbone tests run too (tiny offline configs, ~10 s); teleop: the device libraries' error paths
+	$(PY) -m pip install -q -e ".[dev,vlm,teleop,ray]"  # vlm: the backbone tests (tiny offline configs, ~10 s); teleop: the device libraries' error paths; ray: the grid runner
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -16,7 +16,9 @@
   :class:`InterventionTrainConfig`, :func:`fit_normalization`, :func:`evaluate_intervention`
   (the intervention module);
 * :mod:`~uniintervene_trl.trainers.recovery`: :func:`train_recovery_policy`,
-  :func:`evaluate_recovery_policy` (the recovery policy).
+  :func:`evaluate_recovery_policy` (the recovery policy);
+* :mod:`~uniintervene_trl.trainers.grid`: :func:`run_grid`, :class:`GridRun`, :func:`grid_runs`
+  (the protocol grid as Ray tasks; ``ray`` is imported only by ``run_grid``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from .checkpoints import CheckpointError, load_actor
 from .config import METHODS, HILConfig, MethodSpec, register_method
 from .evaluation import evaluate_policy, rendered_rollout
 from .fa_rl import FARLConfig, train_fa_rl
+from .grid import GridResult, GridRun, grid_runs, run_grid
 from .hil import HILTrainer
 from .intervention import (
            InterventionTrainConfig,
@@ -36,7 +39,7 @@ from .methods import AGENTIC_METHODS, AgenticConfig, agentic_config_for, build_a
 from .recovery import evaluate_recovery_policy, train_recovery_policy
 from .value import ProxyValueTrainConfig, train_proxy_value
 
-__all__ = ["FARLConfig", "train_fa_rl", "AGENTIC_METHODS", "AgenticConfig", "agentic_config_for", "build_agentic_intervention", "METHODS", "CheckpointError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy", "rendered_rollout",
+__all__ = ["FARLConfig", "train_fa_rl", "GridResult", "GridRun", "grid_runs", "run_grid", "AGENTIC_METHODS", "AgenticConfig", "agentic_config_for", "build_agentic_intervention", "METHODS", "CheckpointError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy", "rendered_rollout",
            "load_actor", "register_method", "InterventionTrainConfig", "evaluate_intervention", "fit_normalization",
            "train_intervention", "ProxyValueTrainConfig", "train_proxy_value", "evaluate_recovery_policy",
            "train_recovery_policy"]

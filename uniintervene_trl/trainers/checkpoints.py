@@ -15,7 +15,11 @@ from ..modules.sac import make_sac_modules
 from ..objectives.sac import SACConfig, SACLearner
 from .config import HILConfig
 
-__all__ = ["CheckpointError", "get_rng_state", "load_actor", "load_learner", "read_checkpoint", "set_rng_state"]
+__all__ = ["COMPLETE_MARKER", "CheckpointError", "get_rng_state", "load_actor", "load_learner", "read_checkpoint", "set_rng_state"]
+
+
+#: the file a checkpoint folder gets last: its presence means the checkpoint is whole
+COMPLETE_MARKER = "COMPLETE"
 
 
 class CheckpointError(RuntimeError):
@@ -33,7 +37,7 @@ def read_checkpoint(ckpt_dir: str, missing: str = "") -> dict:
         CheckpointError: missing, incomplete or corrupt checkpoint (files are left as they are).
     """
     path = os.path.join(ckpt_dir, "state.pt")
-    if not os.path.isfile(os.path.join(ckpt_dir, "COMPLETE")) or not os.path.isfile(path):
+    if not os.path.isfile(os.path.join(ckpt_dir, COMPLETE_MARKER)) or not os.path.isfile(path):
         raise CheckpointError(f"no complete checkpoint in {ckpt_dir!r}{missing}")
     try:
         return torch.load(path, weights_only=True)

@@ -55,6 +55,7 @@ from ..metrics.agentic import chunk_outcomes
 from ..modules.sac import make_sac_modules
 from ..objectives.sac import SACLearner
 from .checkpoints import (
+    COMPLETE_MARKER,
     CheckpointError,
     get_rng_state,
     load_actor,
@@ -415,7 +416,7 @@ class HILTrainer:
             self.buffer.dumps(os.path.join(tmp, "buffer"))
             with open(os.path.join(tmp, "config.json"), "w") as f:
                 json.dump(self.config.to_dict(), f)
-            with open(os.path.join(tmp, "COMPLETE"), "w") as f:
+            with open(os.path.join(tmp, COMPLETE_MARKER), "w") as f:
                 f.write(str(self.env_steps))
         return self.ckpt_dir
 
