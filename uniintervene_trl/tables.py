@@ -23,7 +23,7 @@ from .metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
 
 __all__ = ["METHOD_ORDER", "PAPER_RETRIEVAL", "aggregate_records", "format_table1_runs", "format_seed_table",
            "settings_note", "format_recovery_tables", "recovery_target_met", "format_screening_table",
-           "run_levers", "SCREENING_SEEDS", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
+           "run_levers", "format_lever_seeds_table", "SCREENING_SEEDS", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
            "critic_variant_metrics", "format_agentic_diagnosis", "format_agentic_table", "format_table2"]
 
 #: the row order of Table 1 (other methods follow in name order)
@@ -229,6 +229,54 @@ def format_screening_table(runs: Sequence[Mapping], method: str = "hil_serl",
         thirds = " / ".join(f"{100 * x:.0f}" for x in r.get("ir_thirds", [])) or "–"
         out.append(f"| {r['task']} | {r['seed']} | {run_levers(r)} | {evals} | {100 * r['sr']:.0f} | "
                    f"{100 * r['ir']:.1f} | {thirds} | {r.get('wall_clock_s', 0) / 60:.0f} | {r.get('commit', '–')} |")
+    return "\n".join(out)
+
+
+def format_lever_seeds_table(runs: Sequence[Mapping], method: str = "hil_serl", min_seeds: int = 2) -> str:
+    """A lever against the defaults on the same seeds: per task, SR per seed and mean, IR pooled.
+
+    Rows are the (task, lever) pairs run on at least ``min_seeds`` seeds; the defaults are the
+    latest default record of each of those seeds. IR is pooled over the seeds (human steps over
+    env steps), as Table 1 pools it.
+
+    Examples:
+        >>> def run(seed, sr, levers):
+        ...     return {"method": "hil_serl", "task": "PickEggplant", "seed": seed, "sr": sr, "steps": 100,
+        ...             "human_steps": 40, "ir": 0.4, "config": levers, "date": str(seed)}
+        >>> runs = [run(0, 0.5, {}), run(1, 0.1, {}), run(0, 0.9, {"utd": 2.0}), run(1, 0.7, {"utd": 2.0})]
+        >>> format_lever_seeds_table(runs).splitlines()[2]
+        '| PickEggplant | utd 2.0 | 0, 1 | 50 / 10 (30) | 90 / 70 (80) | 40.0 | 40.0 |'
+    """
+    mine = [r for r in runs if r.get("method") == method]
+    defaults: dict[tuple, Mapping] = {}
+    levers: dict[tuple, dict[int, Mapping]] = {}
+    for r in sorted(mine, key=lambda r: str(r.get("date", ""))):  # the latest record wins
+        lever = run_levers(r)
+        if lever == "defaults":
+            defaults[(r["task"], r["seed"])] = r
+        else:
+            levers.setdefault((r["task"], lever), {})[r["seed"]] = r
+
+    def pooled(rs) -> str:
+        steps = sum(r.get("steps") or 0 for r in rs)
+        human = sum(r.get("human_steps") or 0 for r in rs)
+        return f"{100 * human / steps:.1f}" if steps else "–"
+
+    out = ["| Task | lever | seeds | defaults SR (%), mean | lever SR (%), mean | defaults IR (%) | lever IR (%) |",
+           "|---|---|---|---|---|---|---|"]
+    keys = sorted(levers, key=lambda k: (TASK_ORDER.index(k[0]) if k[0] in TASK_ORDER else 99, k[1]))
+    for task, lever in keys:
+        seeds = sorted(s for s in levers[(task, lever)] if (task, s) in defaults)
+        if len(seeds) < min_seeds:
+            continue
+        base = [defaults[(task, s)] for s in seeds]
+        new = [levers[(task, lever)][s] for s in seeds]
+
+        def srs(rs) -> str:
+            return " / ".join(f"{100 * r['sr']:.0f}" for r in rs) + f" ({100 * float(np.mean([r['sr'] for r in rs])):.0f})"
+
+        out.append(f"| {task} | {lever} | {', '.join(map(str, seeds))} | {srs(base)} | {srs(new)} | {pooled(base)} | "
+                   f"{pooled(new)} |")
     return "\n".join(out)
 
 
