@@ -85,6 +85,14 @@ class HILConfig:
             weights reach the workers between rounds.
         agentic: :class:`~uniintervene_trl.trainers.methods.AgenticConfig` overrides of an
             agentic method (artifact paths, ``score``, ``threshold``, ``agent_to_demo``...).
+        collection: ``"sync"`` (default: collection and learning take turns; with
+            ``num_workers > 1`` a ``MultiSyncCollector``) or ``"async"``: a
+            :class:`~torchrl.collectors.MultiAsyncCollector` whose ``num_workers`` processes keep
+            stepping their envs while the learner updates in this process (HIL-SERL's actor /
+            learner split); whole episodes come back one at a time and are stored as the
+            synchronous path stores them, ``utd`` learner steps per stored env step.
+        sync_every: ``collection="async"``: learner steps between weight pushes to the workers
+            (TorchRL's ``update_policy_weights_``).
         human_device: a person is the operator instead of the simulated one, through this device
             (``"spacemouse"``, ``"gamepad"``, ``"keyboard"``, or ``"scripted"``: a recorded input
             sequence, ``human_script``); ``None`` (default): the simulated operator. Needs
@@ -123,6 +131,8 @@ class HILConfig:
     num_workers: int = 1
     worker_frames: int = 50
     agentic: dict = field(default_factory=dict)
+    collection: Literal["sync", "async"] = "sync"
+    sync_every: int = 100
     human_device: str | None = None
     human_script: str | None = None
     human_view: bool = True
@@ -131,6 +141,12 @@ class HILConfig:
     def __post_init__(self):
         if self.num_workers < 1:
             raise ValueError(f"HILConfig.num_workers must be >= 1, got {self.num_workers}")
+        if self.collection not in ("sync", "async"):
+            raise ValueError(f"HILConfig.collection must be 'sync' or 'async', got {self.collection!r}")
+        if self.sync_every < 1:
+            raise ValueError(f"HILConfig.sync_every must be >= 1, got {self.sync_every}")
+        if self.human_device is not None and self.collection != "sync":
+            raise ValueError("HILConfig.human_device needs collection='sync' (the person's env lives in this process)")
         if self.human_device is not None:
             from ur7e_envs.teleop import DEVICES
 

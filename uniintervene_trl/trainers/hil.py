@@ -20,6 +20,13 @@ as HIL-SERL's actor process pulls the learner's weights. Such a run resumes from
 checkpoints (episodes still in flight are dropped, new episodes get unused seeds) but is not
 bit-identical to an uninterrupted one: the workers' sampling noise is not checkpointed.
 
+With ``collection="async"`` a :class:`~torchrl.collectors.MultiAsyncCollector` keeps the
+``num_workers`` env processes stepping while the learner updates here (HIL-SERL's actor /
+learner split): it yields whole episodes, one at a time, each stored as above (worker ``w``'s
+episodes get its indices ``w, w + N, ...`` in order, read from a worker tag on its steps), then
+``utd`` learner steps per stored transition, and the actor's weights are pushed to the workers
+every ``sync_every`` learner steps. Resuming works as with ``MultiSyncCollector``.
+
 Per episode the trainer logs return, success, length, human steps, agentic steps and the
 running intervention rate (IR = human steps / all steps), and writes the episode to the run's
 episode log (the prior-rollouts dataset, :mod:`uniintervene_trl.data.episodes`).
@@ -41,7 +48,9 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
+from torchrl.data import Unbounded
+from torchrl.envs import Transform
 from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
 
@@ -156,8 +165,9 @@ class HILTrainer:
             with open(os.path.join(run_dir, "config.json"), "w") as f:
                 json.dump(cfg.to_dict(), f, indent=2)
         self.logger = get_logger(cfg.logger, logger_name=run_dir, experiment_name="logs")
-        self._collector: Collector | MultiSyncCollector | None = None
+        self._collector: Collector | MultiSyncCollector | MultiAsyncCollector | None = None
         self._human = None  # (HumanOperator, wrappers) of a person in the loop (HILConfig.human_device)
+        self._updates_since_sync = 0  # collection="async": learner steps since the last weight push
         self._partial: list[list[TensorDictBase]] = []  # per worker: steps of its episode in flight
         self._worker_episode: list[int] = []  # per worker: index of its episode in flight
         self._ready: list[TensorDictBase] = []  # stored episodes collect_episode has not returned yet
@@ -168,8 +178,9 @@ class HILTrainer:
         self._pending_rng = state["rng"] if state is not None else None
 
     # ---------------------------------------------------------------- collection
-    def _train_env_fn(self, first_episode: int, stride: int = 1) -> Callable[[], Any]:
-        """A picklable constructor of a training env running episodes ``first, first + stride, ...``."""
+    def _train_env_fn(self, first_episode: int, stride: int = 1, worker: int | None = None) -> Callable[[], Any]:
+        """A picklable constructor of a training env running episodes ``first, first + stride, ...``
+        (``worker``: tag its steps with this collector worker's index)."""
         from ur7e_envs.operator import OperatorConfig
 
         op = OperatorConfig(**self.config.operator) if self.method.operator else False
@@ -177,6 +188,8 @@ class HILTrainer:
         if self.config.human_device is not None:  # a person instead of the simulated operator
             op, wrappers = self._human_operator()
         extra = self.method.transforms(self) if self.method.transforms else []
+        if worker is not None:
+            extra = [*extra, WorkerTag(worker)]
         return functools.partial(make_env, self.config.task, self.config.obs_mode, image_size=self.config.image_size,
                                  operator=op, episode_seeding=(self.config.seed, first_episode, stride),
                                  transforms=extra, gym_wrappers=wrappers, **self.config.env_kwargs)
@@ -197,11 +210,18 @@ class HILTrainer:
         return self._human
 
     @property
-    def collector(self) -> Collector | MultiSyncCollector:
+    def collector(self) -> Collector | MultiSyncCollector | MultiAsyncCollector:
         if self._collector is None:
             rng = get_rng_state()
             n = self.config.num_workers
-            if n == 1:
+            if self.config.collection == "async":
+                first = self.next_episode_index
+                self._collector = MultiAsyncCollector(
+                    [self._train_env_fn(first + w, n, worker=w) for w in range(n)], self.actor,
+                    frames_per_batch=self.config.worker_frames, total_frames=-1, trajs_per_batch=1, traj_format="cat")
+                self._worker_episode = [first + w for w in range(n)]
+                self.next_episode_index = first + n
+            elif n == 1:
                 self._collector = Collector(self._train_env_fn(self.next_episode_index)(), self.actor, frames_per_batch=1, total_frames=-1,
                                             trajs_per_batch=1, traj_format="cat")
             else:
@@ -234,7 +254,13 @@ class HILTrainer:
         round is ``worker_frames`` steps of every worker and may complete none or several.
         """
         _ = self.collector
-        if self.config.num_workers == 1:
+        if self.config.collection == "async":  # one whole episode of whichever worker finished one
+            steps = next(self._iter).reshape(-1)
+            w = int(steps[WORKER_KEY][0])
+            episodes = [self._store_episode(steps, self._worker_episode[w])]
+            self._worker_episode[w] += self.config.num_workers
+            self.next_episode_index = max(self._worker_episode) + 1
+        elif self.config.num_workers == 1:
             index = self.next_episode_index
             self.next_episode_index += 1
             episodes = [self._store_episode(next(self._iter).reshape(-1), index)]
@@ -344,7 +370,12 @@ class HILTrainer:
                 metrics = self.learn(int(round(cfg.utd * steps)))
                 if metrics:
                     self.logger.log_metrics({f"loss/{k}": v for k, v in metrics.items()}, step=self.env_steps)
-                if metrics and cfg.num_workers > 1:
+                if metrics and cfg.collection == "async":
+                    self._updates_since_sync += int(round(cfg.utd * steps))
+                    if self._updates_since_sync >= cfg.sync_every:
+                        self.collector.update_policy_weights_()  # the workers act with the new actor
+                        self._updates_since_sync = 0
+                elif metrics and cfg.num_workers > 1:
                     self.collector.update_policy_weights_()  # the workers act with the new actor
                 bar.update(min(steps, cfg.total_steps - bar.n))
                 bar.set_postfix(ir=f"{self.human_steps / max(self.env_steps, 1):.2f}",
@@ -379,6 +410,8 @@ class HILTrainer:
                 "triggers_per_episode": self.agentic_chunks / n if n else 0.0,
                 "ir": self.human_steps / max(self.env_steps, 1),
                 "ir_thirds": ir, "train_success": float(np.mean([h["success"] for h in self.history])) if n else 0.0,
+                "learner_updates": self.learner.num_updates,
+                "achieved_utd": self.learner.num_updates / max(self.env_steps, 1),  # learner steps per env step
                 "final_eval": final_eval, "evals": self.evals}
 
     def close(self) -> None:
@@ -458,3 +491,33 @@ def load_demos(path: str, obs_keys) -> TensorDictBase:
     from ..data.demos import load_demo_dataset
 
     return load_demo_dataset(path, obs_keys)
+
+
+#: the key of :class:`WorkerTag` (not stored: the episode log keeps the transition keys only)
+WORKER_KEY = "collector_worker"
+
+
+class WorkerTag(Transform):
+    """Stamps a collector worker's index on every step, so the async trainer knows whose episode it got.
+
+    Args:
+        worker: the worker's index.
+    """
+
+    def __init__(self, worker: int):
+        super().__init__(in_keys=[], out_keys=[WORKER_KEY])
+        self.worker = int(worker)
+
+    def _tag(self, td: TensorDictBase) -> TensorDictBase:
+        return td.set(WORKER_KEY, torch.full((*td.batch_size, 1), self.worker, dtype=torch.int64, device=td.device))
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        return self._tag(next_tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._tag(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        observation_spec[WORKER_KEY] = Unbounded(shape=(*observation_spec.shape, 1), dtype=torch.int64,
+                                                 device=observation_spec.device)
+        return observation_spec
