@@ -159,6 +159,20 @@ def test_new_run_refuses_an_existing_run_folder(tmp_path):
     assert sorted(os.listdir(os.path.join(run, "episodes"))) == before
 
 
+def test_resume_refuses_a_run_of_another_task_obs_mode_or_seed(tmp_path):
+    run = str(tmp_path / "run")
+    HILTrainer(_cfg(total_steps=50), run).train()
+    files = {os.path.join(d, f): os.path.getmtime(os.path.join(d, f)) for d, _, fs in os.walk(run) for f in fs}
+    for change, what in (({"task": "PickEggplant"}, "task: 'Reach' there, 'PickEggplant' asked"),
+                         ({"obs_mode": "pixels"}, "obs_mode: 'state' there, 'pixels' asked"),
+                         ({"seed": 3}, "seed: 0 there, 3 asked"), ({"hidden": (64, 64)}, "hidden")):
+        with pytest.raises(ValueError, match=f"cannot resume .*{what}.*nothing was changed"):
+            HILTrainer(_cfg(total_steps=80, **change), run, resume=True)
+    after = {os.path.join(d, f): os.path.getmtime(os.path.join(d, f)) for d, _, fs in os.walk(run) for f in fs}
+    assert after == files  # no file added, removed or touched
+    assert HILTrainer(_cfg(total_steps=80), run, resume=True).env_steps >= 50  # the same run resumes
+
+
 def test_evaluate_policy_reports_progress_of_failed_episodes():
     from tensordict.nn import TensorDictModule
 

@@ -112,6 +112,8 @@ class HILTrainer:
                 f"{run_dir!r} already holds a run; resume it (resume=True / --resume) or choose another folder "
                 "(nothing was changed)"
             )
+        if resume:
+            _check_resumable(cfg, run_dir)
         os.makedirs(run_dir, exist_ok=True)
         torch.set_num_threads(cfg.num_threads)
         self.obs_keys = obs_keys(cfg.obs_mode)
@@ -472,6 +474,24 @@ class HILTrainer:
         self.evals = json.loads(state["evals"])
         self.buffer.loads(os.path.join(self.ckpt_dir, "buffer"))
         self.episode_log.truncate(self.episodes)
+
+
+#: settings a resumed run must share with the run in its folder (the checkpoint's networks, data and seeds)
+RESUME_FIXED = ("task", "method", "obs_mode", "seed", "image_size", "hidden")
+
+
+def _check_resumable(cfg: HILConfig, run_dir: str) -> None:
+    """Raise (naming the settings) when the run in ``run_dir`` is another task, method, obs mode, seed or network."""
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.isfile(path):
+        return  # nothing there: the checkpoint read says so
+    with open(path) as f:
+        saved = json.load(f)
+    new = cfg.to_dict()
+    bad = [f"{k}: {saved.get(k)!r} there, {new[k]!r} asked" for k in RESUME_FIXED
+           if k in saved and json.loads(json.dumps(saved[k])) != json.loads(json.dumps(new[k]))]
+    if bad:
+        raise ValueError(f"cannot resume {run_dir!r} with this config ({'; '.join(bad)}); nothing was changed")
 
 
 def _next_multiple(x: int, every: int) -> int:
