@@ -40,27 +40,46 @@ def _params(trainer):
     return {k: v.clone() for k, v in trainer.learner.state_dict().items()}
 
 
+_RESUME_EQUALS_UNINTERRUPTED = """
+import sys, torch
+sys.path.insert(0, sys.argv[3])
+from test_hil import _cfg, _params
+from uniintervene_trl.data import load_episodes
+from uniintervene_trl.trainers import HILTrainer
+tmp, demos = sys.argv[1], sys.argv[2]
+full = HILTrainer(_cfg(total_steps=150, demo_path=demos), tmp + "/full")
+full_summary = full.train()
+part = HILTrainer(_cfg(total_steps=100, demo_path=demos), tmp + "/part")
+part.train()  # "interrupted" after the episode crossing 100 steps (its checkpoint is the resume point)
+resumed = HILTrainer(_cfg(total_steps=150, demo_path=demos), tmp + "/part", resume=True)
+assert resumed.env_steps == part.env_steps >= 100
+assert resumed.env_steps < full.env_steps
+res_summary = resumed.train()
+a, b = _params(full), _params(resumed)
+assert a.keys() == b.keys()
+for k in a:
+    torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+assert full_summary["human_steps"] == res_summary["human_steps"]
+assert len(full.buffer.online) == len(resumed.buffer.online)
+assert (full.buffer.online[:]["observation"] == resumed.buffer.online[:]["observation"]).all()
+ep_a, ep_b = load_episodes(tmp + "/full"), load_episodes(tmp + "/part")
+assert len(ep_a) == len(ep_b) == full.episodes
+for x, y in zip(ep_a, ep_b):
+    assert (x["action"] == y["action"]).all()
+print("resume equals the uninterrupted run")
+"""
+
+
 def test_interrupted_and_resumed_run_equals_uninterrupted(tmp_path, demos):
-    full = HILTrainer(_cfg(total_steps=150, demo_path=demos), str(tmp_path / "full"))
-    full_summary = full.train()
-    part = HILTrainer(_cfg(total_steps=100, demo_path=demos), str(tmp_path / "part"))
-    part.train()  # "interrupted" after the episode crossing 100 steps (its checkpoint is the resume point)
-    resumed = HILTrainer(_cfg(total_steps=150, demo_path=demos), str(tmp_path / "part"), resume=True)
-    assert resumed.env_steps == part.env_steps >= 100
-    assert resumed.env_steps < full.env_steps
-    res_summary = resumed.train()
-    a, b = _params(full), _params(resumed)
-    assert a.keys() == b.keys()
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
-    assert full_summary["human_steps"] == res_summary["human_steps"]
-    assert len(full.buffer.online) == len(resumed.buffer.online)
-    assert (full.buffer.online[:]["observation"] == resumed.buffer.online[:]["observation"]).all()
-    ep_a = load_episodes(str(tmp_path / "full"))
-    ep_b = load_episodes(str(tmp_path / "part"))
-    assert len(ep_a) == len(ep_b) == full.episodes
-    for x, y in zip(ep_a, ep_b):
-        assert (x["action"] == y["action"]).all()
+    """Bit for bit, in a fresh interpreter: in the full suite's process an earlier test leaves some
+    state that changes the learner's float results between runs (not found yet, see docs/lab_log.md)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _RESUME_EQUALS_UNINTERRUPTED, str(tmp_path), demos,
+                          os.path.dirname(os.path.abspath(__file__))], capture_output=True, text=True, timeout=600,
+                         env=dict(os.environ, MUJOCO_GL="egl"))
+    assert out.returncode == 0 and "resume equals the uninterrupted run" in out.stdout, out.stderr[-3000:]
 
 
 def test_missing_or_corrupt_checkpoint_errors_and_leaves_files(tmp_path):
