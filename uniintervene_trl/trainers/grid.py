@@ -127,8 +127,9 @@ def execute_run(run: GridRun, commit: str | None = None) -> dict[str, Any]:
     os.makedirs(os.path.dirname(run.log_path), exist_ok=True)
     with open(run.log_path, "a") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
         resume = _prepare_run_dir(run)
-        print(f"=== {run.name} {'resumed' if resume else 'started'} {time.strftime('%Y-%m-%d %H:%M:%S')} "
-              f"commit {commit}", flush=True)
+        log.write(f"=== {run.name} {'resumed' if resume else 'started'} {time.strftime('%Y-%m-%d %H:%M:%S')} "
+                  f"commit {commit}\n")
+        log.flush()
         cfg = run.hil_config()
         start = time.perf_counter()
         trainer = HILTrainer(cfg, run.run_dir, resume=resume)
@@ -139,7 +140,8 @@ def execute_run(run: GridRun, commit: str | None = None) -> dict[str, Any]:
                             commit=commit, run_dir=run.run_dir, **extra)
         if run.results:
             append_run(run.results, record)
-        print(f"=== {run.name} finished: SR {record['sr']:.0%} IR {record['ir']:.1%} ({wall / 60:.1f} min)", flush=True)
+        log.write(f"=== {run.name} finished: SR {record['sr']:.0%} IR {record['ir']:.1%} ({wall / 60:.1f} min)\n")
+        log.flush()
     return record
 
 

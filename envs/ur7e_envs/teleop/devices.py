@@ -16,6 +16,7 @@ Devices: :class:`ScriptedDevice` (replays a recorded sequence: the tests and
 
 from __future__ import annotations
 
+import abc
 import json
 import logging
 import os
@@ -94,7 +95,7 @@ class DeviceInput:
                    reset=bool(d.get("reset", False)))
 
 
-class InputDevice:
+class InputDevice(abc.ABC):
     """The interface of every device: :meth:`read` (never blocks) and :meth:`close`.
 
     Subclasses may override :meth:`on_key` to receive the MuJoCo viewer's key presses
@@ -106,13 +107,14 @@ class InputDevice:
     #: the device gets its input from the MuJoCo viewer's key callback
     needs_viewer: bool = False
 
+    @abc.abstractmethod
     def read(self) -> DeviceInput:
-        raise NotImplementedError
+        """The latest input (never blocks)."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - most devices hold nothing to release
         """Release the device (idempotent)."""
 
-    def on_key(self, keycode: int) -> None:
+    def on_key(self, keycode: int) -> None:  # noqa: B027 - only the keyboard listens
         """A key press in the MuJoCo viewer (ignored by devices that do not use the keyboard)."""
 
     def __enter__(self):
@@ -170,8 +172,9 @@ class PolledDevice(InputDevice):
                     self.polls += 1
             self._stop.wait(period)
 
+    @abc.abstractmethod
     def _poll(self) -> DeviceInput | None:
-        raise NotImplementedError
+        """One blocking read of the hardware (``None``: nothing new)."""
 
     def read(self) -> DeviceInput:
         with self._lock:
