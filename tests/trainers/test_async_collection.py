@@ -61,7 +61,8 @@ def test_async_collection_stores_whole_episodes_of_both_workers_at_the_configure
 
 
 _RUN = """
-import sys
+import faulthandler, signal, sys
+faulthandler.register(signal.SIGUSR1, all_threads=True)  # the test asks for the stacks of a hung run
 from uniintervene_trl.objectives import SACConfig
 from uniintervene_trl.trainers import HILConfig, HILTrainer
 cfg = HILConfig(total_steps=100000, checkpoint_every=60, collection=sys.argv[2], num_workers=int(sys.argv[3]),
@@ -125,8 +126,10 @@ def test_a_killed_collector_worker_stops_the_run_with_a_clear_error_and_an_intac
     try:
         out = proc.communicate(timeout=240)[0]  # bounded: never a hang
     except subprocess.TimeoutExpired:
+        os.kill(proc.pid, signal.SIGUSR1)  # its threads' stacks, for the failure message
+        time.sleep(2)
         os.killpg(proc.pid, signal.SIGKILL)
-        pytest.fail("the run hung after its collector worker was killed")
+        pytest.fail("the run hung after its collector worker was killed:\n" + proc.communicate()[0][-6000:])
     assert proc.returncode != 0
     assert "RuntimeError" in out or "died" in out.lower() or "failed" in out.lower(), out[-3000:]
     state = read_checkpoint(os.path.join(run_dir, "checkpoints", "latest"))  # intact, loadable

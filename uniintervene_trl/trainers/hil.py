@@ -56,6 +56,7 @@ from tqdm.auto import tqdm
 
 from .._keys import obs_keys
 from .._utils import atomic_dir
+from ..collectors.weight_sync import WorkerWatchingWeightSync
 from ..data.episodes import EpisodeLog, select_transition_keys
 from ..data.nstep import nstep_transitions
 from ..data.replay import AGENT, HUMAN, InterventionReplayBuffer, tag_transitions
@@ -220,7 +221,9 @@ class HILTrainer:
                 first = self.next_episode_index
                 self._collector = MultiAsyncCollector(
                     [self._train_env_fn(first + w, n, worker=w) for w in range(n)], self.actor,
-                    frames_per_batch=self.config.worker_frames, total_frames=-1, trajs_per_batch=1, traj_format="cat")
+                    frames_per_batch=self.config.worker_frames, total_frames=-1, trajs_per_batch=1, traj_format="cat",
+                    weight_sync_schemes={"policy": (sync := WorkerWatchingWeightSync())})
+                sync.watch(self._collector.procs)
                 self._worker_episode = [first + w for w in range(n)]
                 self.next_episode_index = first + n
             elif n == 1:
@@ -230,7 +233,9 @@ class HILTrainer:
                 first = self.next_episode_index
                 self._collector = MultiSyncCollector(
                     [self._train_env_fn(first + w, n) for w in range(n)], self.actor,
-                    frames_per_batch=n * self.config.worker_frames, total_frames=-1, cat_results="stack")
+                    frames_per_batch=n * self.config.worker_frames, total_frames=-1, cat_results="stack",
+                    weight_sync_schemes={"policy": (sync := WorkerWatchingWeightSync())})
+                sync.watch(self._collector.procs)
                 self._partial = [[] for _ in range(n)]
                 self._worker_episode = [first + w for w in range(n)]
                 self.next_episode_index = first + n
