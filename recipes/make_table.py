@@ -195,6 +195,8 @@ def variant_label(record: dict) -> str:
     if segments == "expert_windows":
         segments += f" (stride {c.get('window_stride', 2)})"
     parts = [f"segments {segments}", f"goal {c.get('goal_source', 'hindsight')}"]
+    if c.get("goal_frame", "world") != "world":
+        parts.append(f"goal frame {c['goal_frame']}")
     if c.get("weighting", "uniform") != "uniform":
         parts.append(f"{c['weighting']} (beta {c.get('awr_beta')})")
     return ", ".join(parts)

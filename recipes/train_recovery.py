@@ -60,7 +60,9 @@ from uniintervene_trl._keys import (  # noqa: E402
     RECOVERY_TOKENS_KEY,
 )
 from uniintervene_trl.data import RolloutDataset  # noqa: E402
+from uniintervene_trl.envs import task_frame_slice  # noqa: E402
 from uniintervene_trl.modules.recovery import (  # noqa: E402
+    GOAL_FRAMES,
     RecoveryActor,
     RecoveryPolicyConfig,
     recovery_vocab_size,
@@ -192,6 +194,9 @@ def main() -> None:
     p.add_argument("--goal-source", default="hindsight", choices=["hindsight", "retrieved"],
                    help="the goal a training segment is conditioned on: its own o_{t+L} (the paper's BC pairs) or "
                         "the memory's top-1 goal from another episode (what the policy sees when deployed)")
+    p.add_argument("--goal-frame", default="world", choices=list(GOAL_FRAMES),
+                   help="the goal as stored (world, the paper's) or moved into this episode's task frame relative to "
+                        "now (task: transfers across episodes whose objects lie elsewhere)")
     p.add_argument("--states", type=int, default=60, help="held-out failure states for the recovery rate")
     p.add_argument("--chunks", type=int, default=2)
     p.add_argument("--min-rise", type=float, default=0.2)
@@ -265,7 +270,9 @@ def main() -> None:
                                    goal_state_dim=seg_train["recovery_goal", "state"].shape[-1] if goal else 0,
                                    instruction_dim=INSTRUCTION_DIM, vocab_size=vocab, max_len=args.max_len, goal=goal,
                                    dropout=args.dropout, encoder=args.encoder, encoder_kwargs=args.encoder_kwargs,
-                                   head=args.head, head_hidden=tuple(args.head_hidden), flow_steps=args.flow_steps)
+                                   head=args.head, head_hidden=tuple(args.head_hidden), flow_steps=args.flow_steps,
+                                   goal_frame=args.goal_frame if goal else "world",
+                                   task_frame=task_frame_slice(args.task) if goal and args.goal_frame == "task" else None)
         policy, history = train_recovery_policy(seg_train, seg_val if seg_val.shape[0] else None, cfg,
                                                 epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                                                 seed=args.seed)
@@ -336,7 +343,7 @@ def main() -> None:
             "goal_source": args.goal_source, "recovery_config": {k: getattr(args, k) for k in (
                 "epochs", "lr", "max_len", "vocab_size", "dropout", "goal_source", "chunks", "min_rise", "head",
                 "head_hidden", "flow_steps", "unconstrained", "states", "seed", "segments", "weighting",
-                "awr_beta", "window_stride")},
+                "awr_beta", "window_stride", "goal_frame")},
             "memory": os.path.normpath(args.memory), "commit": git_commit(),
         }, head=args.head)
 

@@ -44,7 +44,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # also set by the package __init__, b
 
 __all__ = ["INFO_KEYS", "PIXEL_KEYS", "InfoReader", "info_spec", "make_gym_env", "make_env", "gym_env_of",
            "task_instruction",
-           "active_action_dims"]
+           "active_action_dims", "task_frame_slice"]
 
 #: keys of the Gymnasium info read into the tensordict
 INFO_KEYS: tuple[str, ...] = (
@@ -88,6 +88,28 @@ def task_instruction(task: str) -> str:
 
     mod, cls = gym.spec(ur7e_envs.env_id(task)).entry_point.split(":")
     return getattr(importlib.import_module(mod), cls).instruction
+
+
+def task_frame_slice(task: str) -> tuple[int, int]:
+    """``(start, stop)`` of the task frame's origin (a world position) in the task's state vector.
+
+    The object the task is about (:attr:`ur7e_envs.base.UR7eTaskEnv.task_frame_features`, after
+    the proprio block); a recovery goal expressed in this frame transfers across episodes whose
+    objects lie elsewhere (``RecoveryPolicyConfig(goal_frame="task")``).
+
+    Examples:
+        >>> task_frame_slice("PickEggplant")  # the eggplant centre
+        (22, 25)
+    """
+    import gymnasium as gym
+    import ur7e_envs
+    from ur7e_envs.base import PROPRIO_DIM
+
+    mod, cls = gym.spec(ur7e_envs.env_id(task)).entry_point.split(":")
+    frame = getattr(importlib.import_module(mod), cls).task_frame_features
+    if frame is None:
+        raise ValueError(f"task {task!r} defines no task frame (task_frame_features is None)")
+    return PROPRIO_DIM + frame[0], PROPRIO_DIM + frame[1]
 
 
 def active_action_dims(task: str, env_kwargs: dict | None = None) -> tuple[int, ...]:

@@ -120,6 +120,10 @@ class UR7eTaskEnv(SnapshotMixin, gym.Env, abc.ABC):
     horizon: ClassVar[int] = 100
     default_control: ClassVar[ControlConfig] = ControlConfig()
     task_feature_dim: ClassVar[int] = 0
+    #: ``(start, stop)`` of the task frame's origin, a world position, in the task features (the
+    #: object the task is about: eggplant, tube port, RAM slot, wipe region, towel centroid);
+    #: the full state's index is ``PROPRIO_DIM + start``. ``None``: no task frame.
+    task_frame_features: ClassVar[tuple[int, int] | None] = None
     #: whether the task needs the gripper button (``False``: the gripper dimension is not part of
     #: :attr:`active_action_dims`, e.g. a tool held for the whole episode)
     uses_gripper: ClassVar[bool] = True

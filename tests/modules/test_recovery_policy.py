@@ -18,6 +18,7 @@ from uniintervene_trl.modules.recovery_actor import RecoveryActor
 from uniintervene_trl.modules.recovery_config import RecoveryPolicyConfig, recovery_in_keys
 from uniintervene_trl.modules.recovery_policy import (
     RecoveryPolicy,
+    goal_in_task_frame,
     load_recovery_policy,
     save_recovery_policy,
 )
@@ -147,3 +148,62 @@ def test_cnn_encoder_reads_cameras_and_goal_images(tmp_path):
     loaded, _ = load_recovery_policy(save_recovery_policy(no_goal, tmp_path / "rec"))
     assert loaded.config.obs_mode == "pixels" and loaded.config.encoder == "cnn"
     assert torch.equal(loaded.generate(*loaded.read_inputs(td)), no_goal.generate(*no_goal.read_inputs(td)))
+
+
+# ------------------------------------------------------------------ goal in the task frame (issue 21 item 3d)
+def _frame_states(n=16, dim=10, frame=(5, 8), seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(n, dim, generator=g), torch.randn(n, dim, generator=g), frame
+
+
+def test_goal_in_task_frame_is_the_displacement_to_the_goals_object_offset():
+    obs, goal, frame = _frame_states()
+    moved = goal_in_task_frame(obs, goal, frame)
+    a, b = frame
+    want_tcp = (goal[:, :3] - goal[:, a:b]) - (obs[:, :3] - obs[:, a:b])
+    torch.testing.assert_close(moved[:, :3], want_tcp)
+    assert bool((moved[:, a:b] == 0).all())
+    torch.testing.assert_close(moved[:, 3:a], goal[:, 3:a] - obs[:, 3:a])
+    # the goal's episode moved as a whole (objects and arm elsewhere): the same goal in this frame
+    shift = torch.tensor([0.3, -0.2, 0.05])
+    other = goal.clone()
+    other[:, :3] += shift
+    other[:, a:b] += shift
+    torch.testing.assert_close(goal_in_task_frame(obs, other, frame), moved)
+    with pytest.raises(ValueError, match="task frame's origin"):
+        goal_in_task_frame(obs, goal[:, :6], frame)
+
+
+def test_task_frame_policy_is_invariant_to_where_the_goals_episode_lay(tmp_path):
+    obs, goal, frame = _frame_states()
+    cfg = RecoveryPolicyConfig(obs_dim=10, goal_obs_dim=10, goal_state_dim=4, goal=True, head="l1", width=16,
+                               context_hidden=(16,), head_hidden=(16,), goal_frame="task", task_frame=frame)
+    pi = RecoveryPolicy(cfg)
+    pi.fit_normalization(obs, goal, goal[:, :4], actions=torch.randn(16, 8, 7))
+    # the goal's statistics are those of the moved goal (its origin entries: 0 -> loc 0)
+    assert bool((pi.goal_obs_loc[5:8] == 0).all())
+    shift = torch.tensor([1.0, 2.0, -0.5])
+    other = goal.clone()
+    other[:, :3] += shift
+    other[:, 5:8] += shift
+    torch.testing.assert_close(pi.predict_chunk(obs, goal, goal[:, :4]), pi.predict_chunk(obs, other, other[:, :4]))
+    world = RecoveryPolicy(RecoveryPolicyConfig(**{**cfg.to_dict(), "goal_frame": "world", "task_frame": None}))
+    world.load_state_dict(pi.state_dict())
+    assert not torch.allclose(world.predict_chunk(obs, goal, goal[:, :4]), world.predict_chunk(obs, other, other[:, :4]))
+    save_recovery_policy(pi, tmp_path / "pi")
+    loaded, _ = load_recovery_policy(tmp_path / "pi")
+    assert loaded.config == cfg and loaded.config.task_frame == frame
+    torch.testing.assert_close(loaded.predict_chunk(obs, other, other[:, :4]), pi.predict_chunk(obs, other, other[:, :4]))
+
+
+def test_task_frame_config_errors():
+    base = dict(obs_dim=10, goal_obs_dim=10, goal_state_dim=10, head="l1")
+    with pytest.raises(ValueError, match="goal_frame"):
+        RecoveryPolicyConfig(**base, goal_frame="object")
+    with pytest.raises(ValueError, match="task_frame"):
+        RecoveryPolicyConfig(**base, goal_frame="task")
+    with pytest.raises(ValueError, match="task_frame"):
+        RecoveryPolicyConfig(**base, goal_frame="task", task_frame=(5, 7))
+    with pytest.raises(ValueError, match="goal=True"):
+        RecoveryPolicyConfig(obs_dim=10, goal=False, goal_frame="task", task_frame=(5, 8))
+    assert "goal_frame" not in RecoveryPolicyConfig(**base).to_dict()  # older artifacts' format

@@ -59,7 +59,7 @@ continuous heads) and :mod:`~uniintervene_trl.modules.recovery_actor` (:class:`R
 from __future__ import annotations
 
 from .recovery_actor import RecoveryActor
-from .recovery_config import RecoveryPolicyConfig, recovery_in_keys
+from .recovery_config import GOAL_FRAMES, GoalFrame, RecoveryPolicyConfig, recovery_in_keys
 from .recovery_heads import (
     ChunkRegressionHead,
     FlowMatchingHead,
@@ -69,6 +69,7 @@ from .recovery_heads import (
 from .recovery_policy import (
     RecoveryInputs,
     RecoveryPolicy,
+    goal_in_task_frame,
     load_recovery_policy,
     save_recovery_policy,
 )
@@ -87,10 +88,13 @@ __all__ = [
     "CoefficientBudget",
     "FlowMatchingHead",
     "FlowPrediction",
+    "GOAL_FRAMES",
+    "GoalFrame",
     "RecoveryActor",
     "RecoveryInputs",
     "RecoveryPolicy",
     "RecoveryPolicyConfig",
+    "goal_in_task_frame",
     "load_recovery_policy",
     "pad_token_sequences",
     "recovery_in_keys",

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Literal
 
 from tensordict import NestedKey
 
@@ -26,12 +26,17 @@ from .._keys import (
 )
 from .recovery_heads import FlowPrediction
 
-__all__ = ["RecoveryPolicyConfig", "recovery_in_keys"]
+__all__ = ["GOAL_FRAMES", "GoalFrame", "RecoveryPolicyConfig", "recovery_in_keys"]
+
+GoalFrame = Literal["world", "task"]
+#: how the policy sees the memory goal: as stored, or relative to now in the task's object frame
+GOAL_FRAMES: tuple[str, ...] = ("world", "task")
 
 #: config fields :meth:`RecoveryPolicyConfig.to_dict` leaves out at their defaults (older artifacts lack them)
 _OMITTED_AT_DEFAULT = (("encoder", "default"), ("encoder_kwargs", None), ("obs_mode", "state"), ("head", "fast"),
                        ("horizon", 8), ("action_dim", 7), ("head_hidden", [256, 256]), ("flow_steps", 10),
-                       ("flow_time_alpha", 1.5), ("flow_time_beta", 1.0), ("flow_prediction", "sample"))
+                       ("flow_time_alpha", 1.5), ("flow_time_beta", 1.0), ("flow_prediction", "sample"),
+                       ("goal_frame", "world"), ("task_frame", None))
 
 
 # ------------------------------------------------------------------------------ config
@@ -81,6 +86,14 @@ class RecoveryPolicyConfig:
         flow_prediction: the flow network's output, ``"sample"`` (the clean chunk, our default:
             it trains far faster with an MLP) or ``"velocity"`` (pi0's);
             :class:`~uniintervene_trl.modules.recovery_heads.FlowMatchingHead`.
+        goal_frame: how ``o_g`` / ``s_g`` enter the context. ``"world"`` (the paper's): as the
+            memory stored them, from another episode whose objects lie elsewhere. ``"task"``
+            [U, issue 21 item 3d]: the goal moved into this episode's task frame and taken
+            relative to now, :func:`~uniintervene_trl.modules.recovery_policy.goal_in_task_frame`
+            (the goal's TCP-to-object offset, gripper, contact and object-relative features
+            against the current ones), so it transfers across episodes.
+        task_frame: ``(start, stop)`` of the task frame's origin in the state vector
+            (:func:`uniintervene_trl.envs.task_frame_slice`); needed by ``goal_frame="task"``.
 
     ``encoder``, ``encoder_kwargs``, ``obs_mode`` and the head fields are written by
     :meth:`to_dict` only when not at their defaults, so older configs (and artifacts) load and
@@ -120,8 +133,23 @@ class RecoveryPolicyConfig:
     flow_time_alpha: float = 1.5
     flow_time_beta: float = 1.0
     flow_prediction: FlowPrediction = "sample"
+    goal_frame: GoalFrame = "world"
+    task_frame: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
+        if self.task_frame is not None:
+            object.__setattr__(self, "task_frame", tuple(int(i) for i in self.task_frame))
+        if self.goal_frame not in GOAL_FRAMES:
+            raise ValueError(f"unknown goal_frame {self.goal_frame!r}: one of {GOAL_FRAMES}")
+        if self.goal_frame == "task":
+            if not self.goal:
+                raise ValueError("goal_frame='task' needs goal=True (without a goal there is nothing to move)")
+            if self.encoder != "default":
+                raise ValueError("goal_frame='task' moves state vectors: it needs the default encoder")
+            frame = self.task_frame
+            if frame is None or len(frame) != 2 or frame[1] - frame[0] != 3 or frame[0] < 3 or frame[1] > self.obs_dim:
+                raise ValueError(f"goal_frame='task' needs task_frame = (start, start + 3) inside the {self.obs_dim}-dim "
+                                 f"state after the TCP position (uniintervene_trl.envs.task_frame_slice), got {frame}")
         object.__setattr__(self, "context_hidden", tuple(int(h) for h in self.context_hidden))
         object.__setattr__(self, "head_hidden", tuple(int(h) for h in self.head_hidden))
         if self.head not in RECOVERY_HEADS:
@@ -158,6 +186,8 @@ class RecoveryPolicyConfig:
         d = asdict(self)
         d["context_hidden"] = list(self.context_hidden)
         d["head_hidden"] = list(self.head_hidden)
+        if self.task_frame is not None:
+            d["task_frame"] = list(self.task_frame)
         for name, default in _OMITTED_AT_DEFAULT:
             if d[name] == default:  # the format of older artifacts
                 del d[name]

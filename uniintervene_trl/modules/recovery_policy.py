@@ -34,6 +34,7 @@ from .recovery_tokens import CoefficientBudget, special_token_ids
 __all__ = [
     "RecoveryInputs",
     "RecoveryPolicy",
+    "goal_in_task_frame",
     "load_recovery_policy",
     "save_recovery_policy",
 ]
@@ -44,6 +45,41 @@ RecoveryInputs = torch.Tensor | tuple[torch.Tensor, ...]
 
 _FORMAT = "uniintervene_trl.recovery_policy/1"
 _MESSAGES = ArtifactMessages.named("recovery-policy")
+
+
+# ------------------------------------------------------------------------------ goal frame
+def goal_in_task_frame(obs: torch.Tensor, goal: torch.Tensor, task_frame: tuple[int, int]) -> torch.Tensor:
+    """A memory goal moved into the current episode's task frame, relative to now (issue 21 item 3d).
+
+    The goal state ``goal [..., d]`` (``d <= obs.shape[-1]``, the same layout as the state
+    ``obs``: TCP position first, the task frame's origin at ``task_frame``) comes from another
+    episode whose objects lie elsewhere. Its world positions (TCP, task-frame origin) are shifted
+    by ``obs_origin - goal_origin``, and the result is taken relative to ``obs``: the TCP entry
+    becomes ``(tcp_g - origin_g) - (tcp_t - origin_t)``, the displacement that puts the TCP where
+    the goal had it with respect to the object; the origin entry is 0; the other entries
+    (orientation, gripper, contact, object-relative features) are goal minus now.
+
+    Args:
+        obs: the current state ``[..., D]``.
+        goal: the goal state ``[..., d]`` (``o_g``, or the prefix ``s_g``).
+        task_frame: ``(start, stop)`` of the task frame's origin in the state.
+
+    Examples:
+        >>> obs = torch.tensor([0.1, 0.0, 0.2, 1.0, 0.5, 0.0, 0.0])  # tcp (3), gripper, origin (3)
+        >>> goal = torch.tensor([0.3, 0.1, 0.1, 0.0, 0.4, 0.1, 0.0])
+        >>> goal_in_task_frame(obs, goal, (4, 7))  # tcp_g - origin_g = (-0.1, 0, 0.1): move by (0.3, 0, -0.1)
+        tensor([ 0.3000,  0.0000, -0.1000, -1.0000,  0.0000,  0.0000,  0.0000])
+    """
+    a, b = task_frame
+    d = goal.shape[-1]
+    obs = obs.to(goal.dtype).expand(*goal.shape[:-1], obs.shape[-1])
+    shift = obs[..., a:b] - goal[..., a:b] if d >= b else None
+    if shift is None:
+        raise ValueError(f"the goal ({d} dims) does not hold the task frame's origin at {task_frame}")
+    moved = goal.clone()
+    moved[..., 0:3] += shift
+    moved[..., a:b] = obs[..., a:b]
+    return moved - obs[..., :d]
 
 
 # ------------------------------------------------------------------------------ policy
@@ -210,7 +246,12 @@ class RecoveryPolicy(nn.Module):
     def fit_normalization(self, obs: torch.Tensor, goal_obs: torch.Tensor | None = None,
                           goal_state: torch.Tensor | None = None, min_scale: float = 1e-3,
                           actions: torch.Tensor | None = None) -> None:
-        """Set the standardizations to the per-dimension mean / std of data ``[..., dim]`` (``actions``: chunks)."""
+        """Set the standardizations to the per-dimension mean / std of data ``[..., dim]`` (``actions``: chunks).
+
+        With ``goal_frame="task"`` the goal's statistics are those of the moved goal (:func:`goal_in_task_frame`).
+        """
+        if self.config.goal_frame == "task" and goal_obs is not None:
+            goal_obs, goal_state = self._goal_in_frame(obs, goal_obs, goal_state)
 
         def stats(x: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor] | None:
             if x is None:
@@ -299,6 +340,8 @@ class RecoveryPolicy(nn.Module):
         if c.goal:
             if goal_obs is None or goal_state is None:
                 raise ValueError("this recovery policy is goal-conditioned (goal=True): pass goal_obs and goal_state")
+            if c.goal_frame == "task":
+                goal_obs, goal_state = self._goal_in_frame(obs_state, goal_obs, goal_state)
             parts.append(self._encode(goal_obs, self.goal_obs_loc, self.goal_obs_scale, "goal_obs"))
             parts.append((goal_state.to(dtype) - self.goal_state_loc) / self.goal_state_scale)
         if c.instruction_dim:
@@ -307,6 +350,24 @@ class RecoveryPolicy(nn.Module):
             parts.append(instruction.to(dtype).expand(*lead, c.instruction_dim))
         parts = [p.expand(*lead, p.shape[-1]) for p in parts]
         return self.context(torch.cat(parts, -1))
+
+    def _goal_in_frame(self, obs: torch.Tensor, goal_obs: torch.Tensor, goal_state: torch.Tensor | None
+                       ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(o_g, s_g)`` in the task frame relative to ``obs`` (``s_g``: only its TCP position moves if it
+        ends before the task frame's origin, e.g. a proprio-only ``s_g``)."""
+        frame = self.config.task_frame
+        dtype = self.obs_loc.dtype
+        obs, goal_obs = obs.to(dtype), goal_obs.to(dtype)
+        moved_obs = goal_in_task_frame(obs, goal_obs, frame)
+        if goal_state is None:
+            return moved_obs, None
+        goal_state = goal_state.to(dtype)
+        if goal_state.shape[-1] >= frame[1]:
+            return moved_obs, goal_in_task_frame(obs, goal_state, frame)
+        shift = (obs[..., frame[0]:frame[1]] - goal_obs[..., frame[0]:frame[1]]).expand(*goal_state.shape[:-1], 3)
+        moved_state = goal_state.clone()
+        moved_state[..., 0:3] += shift
+        return moved_obs, moved_state - obs.expand(*goal_state.shape[:-1], obs.shape[-1])[..., :goal_state.shape[-1]]
 
     def _encode(self, x: RecoveryInputs, loc: torch.Tensor, scale: torch.Tensor, what: str) -> torch.Tensor:
         """The standardized state (and cameras) of one observation through the encoder, if any."""

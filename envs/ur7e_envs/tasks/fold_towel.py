@@ -133,6 +133,7 @@ class FoldTowelEnv(UR7eTaskEnv):
         substeps=25,
     )
     task_feature_dim: ClassVar[int] = 15
+    task_frame_features: ClassVar[tuple[int, int] | None] = (12, 15)  # the towel centroid
     #: snapshot: the static half's reset positions (drag measure), the tool yaw and the gripper
     #: width at the step start (grasp detection); model: the corner anchors (``eq_data``)
     _snapshot_attrs: ClassVar[tuple[str, ...]] = ("_static_ref", "_tool_yaw", "_w_before")

@@ -197,6 +197,7 @@ class PickEggplantEnv(UR7eTaskEnv):
         gains=ImpedanceGains(stiffness=1500.0, damping=100.0, force_cap=40.0),
     )
     task_feature_dim = 3 + 2 + 4 * MAX_DISTRACTORS + 3
+    task_frame_features = (0, 3)  # the eggplant centre
     #: snapshot: the episode's distractors and their reset positions, the rest height, the
     #: lifted-then-lost (drop) latch and the expert's re-open flag; the model arrays the reset
     #: rewrites to park / show the distractors

@@ -168,6 +168,7 @@ class RAMInsertionEnv(HeldToolTaskEnv):
     #: module yaw relative to the slot wrapped to [-pi/2, pi/2) (1), module up-axis tilt in
     #: the slot frame (2)
     task_feature_dim = 11
+    task_frame_features = (0, 3)  # the slot
     #: snapshot: slot yaw, the latch and the last contact forces; model: slot placement, the
     #: pressing z force cap, latch visuals, the held module's gravity compensation, the welds
     _snapshot_attrs = ("_slot_yaw", "latched", "_contact_force", "_housing_force")

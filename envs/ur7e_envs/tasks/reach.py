@@ -39,6 +39,7 @@ class ReachEnv(UR7eTaskEnv):
     horizon: ClassVar[int] = 50
     default_control: ClassVar[ControlConfig] = ControlConfig()
     task_feature_dim: ClassVar[int] = 6
+    task_frame_features: ClassVar[tuple[int, int] | None] = (0, 3)  # the target
     #: snapshot: the goal and the initial distance (progress)
     _snapshot_attrs: ClassVar[tuple[str, ...]] = ("_goal", "_d0")
 

@@ -100,6 +100,7 @@ class TubeInsertionEnv(TubeInsertionExpert, HeldToolTaskEnv):
     #: port frame (3, z = height above the port top, the depth proxy), plug axis in the
     #: port frame (3), plug block centre relative to the TCP in the world frame (3)
     task_feature_dim: ClassVar[int] = 14
+    task_frame_features: ClassVar[tuple[int, int] | None] = (0, 3)  # the port top
     #: snapshot: port pose, tube sag, level tool rotation (pose anchor), last contact forces and
     #: the expert's spiral search state; model: port / clamp placement, the plug block's
     #: contact bits (off while held) and the grasp weld

@@ -119,6 +119,7 @@ class WipeWhiteboardEnv(WipeWhiteboardExpert, HeldToolTaskEnv):
         gains=ImpedanceGains(stiffness=800.0, damping=70.0, force_cap=30.0),
     )
     task_feature_dim: ClassVar[int] = 16
+    task_frame_features: ClassVar[tuple[int, int] | None] = (0, 3)  # the region centre
     #: snapshot: the marked region, the wiped markers, the start pose and the force / contact /
     #: sweep bookkeeping; model: the region's placement, the markers' colours (wiped ones are
     #: transparent) and the eraser weld
