@@ -20,6 +20,7 @@ from .demos import load_demo_dataset
 from .episodes import (
     EPISODE_KEYS,
     EpisodeLog,
+    EpisodeLogError,
     load_episodes,
     select_transition_keys,
     upgrade_episode_log,
@@ -54,6 +55,7 @@ __all__ = [
     "AGENT",
     "EPISODE_KEYS",
     "EpisodeLog",
+    "EpisodeLogError",
     "HUMAN",
     "InterventionReplayBuffer",
     "POLICY",

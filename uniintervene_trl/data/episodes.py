@@ -31,6 +31,7 @@ Logs written before the TCP orientation entered the state as two rotation-matrix
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 from collections.abc import Iterator, Sequence
@@ -39,7 +40,16 @@ import numpy as np
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 
-__all__ = ["EPISODE_KEYS", "select_transition_keys", "EpisodeLog", "load_episodes", "upgrade_episode_log"]
+__all__ = ["EPISODE_KEYS", "select_transition_keys", "EpisodeLog", "EpisodeLogError", "load_episodes",
+           "upgrade_episode_log"]
+
+
+class EpisodeLogError(OSError):
+    """An episode log cannot be written (a full disk, an unwritable folder) or read (a corrupt episode or index).
+
+    A failed append leaves the log as it was before it (no partial episode, the index line
+    not written); reading never modifies a file.
+    """
 
 #: written into an upgraded run folder; a folder carrying it is never upgraded again
 LAYOUT_MARKER = "obs_layout.json"
@@ -101,7 +111,12 @@ class EpisodeLog:
         self.index_path = os.path.join(self.dir, "index.jsonl")
 
     def append(self, episode: TensorDictBase, meta: dict) -> None:
-        """Write one episode (``[T]`` transitions) and its metadata."""
+        """Write one episode (``[T]`` transitions) and its metadata.
+
+        Raises:
+            EpisodeLogError: the episode could not be written (the disk is full, the folder is not
+                writable); the log is left as it was before the call.
+        """
         ep_id = int(meta["episode"])
         path = os.path.join(self.dir, f"ep_{ep_id:06d}")
         data = select_transition_keys(episode, self.obs_keys)
@@ -111,15 +126,27 @@ class EpisodeLog:
                 data.set(key, episode.get(key))
         data = data.contiguous()
         tmp = path + ".tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        data.memmap(tmp)
         meta = {**meta, "length": int(data.shape[0])}
-        with open(os.path.join(tmp, "episode.json"), "w") as f:
-            json.dump(meta, f)
-        shutil.rmtree(path, ignore_errors=True)
-        os.replace(tmp, path)
-        with open(self.index_path, "a") as f:
-            f.write(json.dumps(meta) + "\n")
+        index_size = os.path.getsize(self.index_path) if os.path.exists(self.index_path) else 0
+        moved = False
+        try:
+            shutil.rmtree(tmp, ignore_errors=True)
+            data.memmap(tmp)
+            with open(os.path.join(tmp, "episode.json"), "w") as f:
+                json.dump(meta, f)
+            shutil.rmtree(path, ignore_errors=True)
+            os.replace(tmp, path)
+            moved = True
+            with open(self.index_path, "a") as f:
+                f.write(json.dumps(meta) + "\n")
+        except (OSError, RuntimeError) as e:  # tensordict's memmap may report a failed write as RuntimeError
+            shutil.rmtree(tmp, ignore_errors=True)
+            if moved:
+                shutil.rmtree(path, ignore_errors=True)
+            if os.path.exists(self.index_path):
+                os.truncate(self.index_path, index_size)  # a partly written line goes
+            raise EpisodeLogError(f"could not write episode {ep_id} to {self.dir!r}: {e} (a full disk or an "
+                                  "unwritable folder?); the episode log is as it was before this episode") from e
 
     def next_episode_id(self) -> int:
         """The id of the next episode to append (one past the largest id in the index)."""
@@ -140,8 +167,17 @@ class EpisodeLog:
     def index(self) -> list[dict]:
         if not os.path.exists(self.index_path):
             return []
+        out = []
         with open(self.index_path) as f:
-            return [json.loads(line) for line in f if line.strip()]
+            for n, line in enumerate(f, 1):
+                if not line.strip():
+                    continue
+                try:
+                    out.append(json.loads(line))
+                except json.JSONDecodeError as e:
+                    raise EpisodeLogError(f"{self.index_path}:{n}: the episode index is corrupt ({e}); "
+                                          "nothing was changed") from e
+        return out
 
 
 def _iter_episode_dirs(run_dir: str) -> Iterator[str]:
@@ -153,6 +189,38 @@ def _iter_episode_dirs(run_dir: str) -> Iterator[str]:
             yield os.path.join(d, name)
 
 
+def _check_memmap_sizes(folder: str, path: str) -> None:
+    """Refuse memory-mapped files shorter than their ``meta.json`` shapes say, before loading.
+
+    tensordict's ``load_memmap`` would grow a file cut short with zeros (modifying it and reading
+    zeros as data); this reads only the ``meta.json`` files and the file sizes.
+    """
+    meta_path = os.path.join(folder, "meta.json")
+    if not os.path.isfile(meta_path):
+        raise EpisodeLogError(f"episode {path!r} is corrupt: {os.path.relpath(meta_path, path)} is missing")
+    try:
+        with open(meta_path) as f:
+            meta = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise EpisodeLogError(f"episode {path!r} is corrupt: {os.path.relpath(meta_path, path)}: {e}") from e
+    for key, entry in meta.items():
+        if not isinstance(entry, dict):
+            continue
+        if entry.get("type") == "TensorDict":
+            _check_memmap_sizes(os.path.join(folder, key), path)
+        elif "shape" in entry and "dtype" in entry:
+            dtype = getattr(torch, str(entry["dtype"]).removeprefix("torch."), None)
+            if not isinstance(dtype, torch.dtype):
+                continue
+            need = math.prod(entry["shape"]) * torch.empty((), dtype=dtype).element_size()
+            filename = os.path.join(folder, key + ".memmap")
+            have = os.path.getsize(filename) if os.path.isfile(filename) else -1
+            if have < need:
+                raise EpisodeLogError(
+                    f"episode {path!r} is corrupt: {os.path.relpath(filename, path)} "
+                    + ("is missing" if have < 0 else f"holds {have} bytes, its {tuple(entry['shape'])} {dtype} need {need}"))
+
+
 def load_episodes(run_dir: str, *, with_meta: bool = False):
     """Load a run's episode log as a list of TensorDicts (``[T]`` each).
 
@@ -162,9 +230,16 @@ def load_episodes(run_dir: str, *, with_meta: bool = False):
     """
     eps, metas = [], []
     for path in _iter_episode_dirs(run_dir):
-        eps.append(TensorDict.load_memmap(path))
-        with open(os.path.join(path, "episode.json")) as f:
-            metas.append(json.load(f))
+        _check_memmap_sizes(path, path)
+        try:
+            eps.append(TensorDict.load_memmap(path))
+            with open(os.path.join(path, "episode.json")) as f:
+                metas.append(json.load(f))
+        except Exception as e:  # noqa: BLE001 - any failure to read one episode means a corrupt episode
+            raise EpisodeLogError(f"episode {path!r} is corrupt or unreadable: {e}") from e
+        length = metas[-1].get("length")
+        if length is not None and eps[-1].shape[0] != length:
+            raise EpisodeLogError(f"episode {path!r} is corrupt: {eps[-1].shape[0]} steps, its episode.json says {length}")
     return (eps, metas) if with_meta else eps
 
 

@@ -8,7 +8,7 @@
 * :mod:`~uniintervene_trl.trainers.methods`: :class:`AgenticConfig` and the agentic methods
   (``uniintervene``, its ablations, ``fa_rl``) registered in :data:`METHODS`;
 * :mod:`~uniintervene_trl.trainers.evaluation`: :func:`evaluate_policy`, :func:`rendered_rollout`;
-* :mod:`~uniintervene_trl.trainers.checkpoints`: :class:`CheckpointError`, :func:`load_actor`,
+* :mod:`~uniintervene_trl.trainers.checkpoints`: :class:`CheckpointError`, :class:`RunFolderError`, :func:`load_actor`,
   ``load_learner``;
 * :mod:`~uniintervene_trl.trainers.value`: :func:`train_proxy_value`, :class:`ProxyValueTrainConfig`
   (the proxy value function);
@@ -23,7 +23,7 @@
 
 from __future__ import annotations
 
-from .checkpoints import CheckpointError, load_actor
+from .checkpoints import CheckpointError, RunFolderError, load_actor
 from .config import METHODS, HILConfig, MethodSpec, register_method
 from .evaluation import evaluate_policy, rendered_rollout
 from .fa_rl import FARLConfig, train_fa_rl
@@ -39,7 +39,7 @@ from .methods import AGENTIC_METHODS, AgenticConfig, agentic_config_for, build_a
 from .recovery import evaluate_recovery_policy, train_recovery_policy
 from .value import ProxyValueTrainConfig, train_proxy_value
 
-__all__ = ["FARLConfig", "train_fa_rl", "GridResult", "GridRun", "grid_runs", "run_grid", "AGENTIC_METHODS", "AgenticConfig", "agentic_config_for", "build_agentic_intervention", "METHODS", "CheckpointError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy", "rendered_rollout",
+__all__ = ["FARLConfig", "train_fa_rl", "GridResult", "GridRun", "grid_runs", "run_grid", "AGENTIC_METHODS", "AgenticConfig", "agentic_config_for", "build_agentic_intervention", "METHODS", "CheckpointError", "RunFolderError", "HILConfig", "HILTrainer", "MethodSpec", "evaluate_policy", "rendered_rollout",
            "load_actor", "register_method", "InterventionTrainConfig", "evaluate_intervention", "fit_normalization",
            "train_intervention", "ProxyValueTrainConfig", "train_proxy_value", "evaluate_recovery_policy",
            "train_recovery_policy"]

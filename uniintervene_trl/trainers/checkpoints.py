@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import tempfile
 from dataclasses import asdict
 
 import numpy as np
@@ -15,7 +16,7 @@ from ..modules.sac import make_sac_modules
 from ..objectives.sac import SACConfig, SACLearner
 from .config import HILConfig
 
-__all__ = ["COMPLETE_MARKER", "CheckpointError", "get_rng_state", "load_actor", "load_learner", "read_checkpoint", "set_rng_state"]
+__all__ = ["COMPLETE_MARKER", "CheckpointError", "RunFolderError", "ensure_writable_run_dir", "get_rng_state", "load_actor", "load_learner", "read_checkpoint", "set_rng_state"]
 
 
 #: the file a checkpoint folder gets last: its presence means the checkpoint is whole
@@ -24,6 +25,35 @@ COMPLETE_MARKER = "COMPLETE"
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, incomplete or corrupt."""
+
+
+class RunFolderError(OSError):
+    """A run folder cannot be created or written (a file in the way, no permission, a full disk)."""
+
+
+def ensure_writable_run_dir(run_dir: str) -> None:
+    """Create ``run_dir`` if needed and check a file can be written in it (the probe is removed).
+
+    Raises:
+        RunFolderError: naming the folder and the reason; nothing is left behind.
+
+    Examples:
+        >>> d = tempfile.mkdtemp()
+        >>> ensure_writable_run_dir(os.path.join(d, "run")); os.listdir(os.path.join(d, "run"))
+        []
+        >>> open(os.path.join(d, "file"), "w").close()
+        >>> ensure_writable_run_dir(os.path.join(d, "file", "run"))
+        Traceback (most recent call last):
+        ...
+        uniintervene_trl.trainers.checkpoints.RunFolderError: the run folder '...' cannot be created or written: ...
+    """
+    try:
+        os.makedirs(run_dir, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write_probe_", dir=run_dir)
+        os.close(fd)
+        os.remove(probe)
+    except OSError as e:
+        raise RunFolderError(f"the run folder {run_dir!r} cannot be created or written: {e}") from e
 
 
 def read_checkpoint(ckpt_dir: str, missing: str = "") -> dict:

@@ -67,6 +67,8 @@ from ..objectives.sac import SACLearner
 from .checkpoints import (
     COMPLETE_MARKER,
     CheckpointError,
+    RunFolderError,
+    ensure_writable_run_dir,
     get_rng_state,
     load_actor,
     load_learner,
@@ -115,7 +117,7 @@ class HILTrainer:
             )
         if resume:
             _check_resumable(cfg, run_dir)
-        os.makedirs(run_dir, exist_ok=True)
+        ensure_writable_run_dir(run_dir)
         torch.set_num_threads(cfg.num_threads)
         self.obs_keys = obs_keys(cfg.obs_mode)
         self.ckpt_dir = os.path.join(run_dir, "checkpoints", "latest")
@@ -450,14 +452,25 @@ class HILTrainer:
         }
 
     def save_checkpoint(self) -> str:
-        """Write model, optimizers, buffers, RNG and counters atomically to ``checkpoints/latest``."""
-        with atomic_dir(self.ckpt_dir) as tmp:
-            torch.save(self.state_dict(), os.path.join(tmp, "state.pt"))
-            self.buffer.dumps(os.path.join(tmp, "buffer"))
-            with open(os.path.join(tmp, "config.json"), "w") as f:
-                json.dump(self.config.to_dict(), f)
-            with open(os.path.join(tmp, COMPLETE_MARKER), "w") as f:
-                f.write(str(self.env_steps))
+        """Write model, optimizers, buffers, RNG and counters atomically to ``checkpoints/latest``.
+
+        Raises:
+            RunFolderError: the checkpoint could not be written (a full disk, an unwritable
+                folder); the previous checkpoint is left as it was.
+        """
+        state, config = self.state_dict(), self.config.to_dict()
+        try:  # only writes from here: torch.save reports a failed one as RuntimeError, not OSError
+            with atomic_dir(self.ckpt_dir) as tmp:
+                torch.save(state, os.path.join(tmp, "state.pt"))
+                self.buffer.dumps(os.path.join(tmp, "buffer"))
+                with open(os.path.join(tmp, "config.json"), "w") as f:
+                    json.dump(config, f)
+                with open(os.path.join(tmp, COMPLETE_MARKER), "w") as f:
+                    f.write(str(self.env_steps))
+        except (OSError, RuntimeError) as e:
+            raise RunFolderError(f"could not write the checkpoint at {self.env_steps} env steps to {self.ckpt_dir!r}: "
+                                 f"{e} (a full disk or an unwritable folder?); the previous checkpoint is left as it "
+                                 "was") from e
         return self.ckpt_dir
 
     def _read_checkpoint(self) -> dict:
