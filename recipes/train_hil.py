@@ -51,6 +51,7 @@ from ur7e_envs.types import OBS_MODES  # noqa: E402
 from uniintervene_trl.objectives import SACConfig  # noqa: E402
 from uniintervene_trl.results import DEFAULT_RESULTS, append_run, git_commit, run_record  # noqa: E402
 from uniintervene_trl.trainers import METHODS, HILConfig, HILTrainer  # noqa: E402
+from uniintervene_trl.trainers.config import COLLECTIONS  # noqa: E402
 from uniintervene_trl.trainers.methods import AGENTIC_METHODS, agentic_config_for  # noqa: E402
 
 BOOL = "bool"
@@ -82,9 +83,12 @@ CONFIG_FLAGS: list[tuple[str, type, str, object, tuple | None, str]] = [
     ("--num-min-qs", SACConfig, "num_min_qs", int, None,
      "target members, drawn at random per update, whose min backs up (RLPD: 2; default all)"),
     ("--learner", SACConfig, "impl", str, ("fused", "torchrl"), "SAC learner implementation"),
-    ("--collection", HILConfig, "collection", str, ("sync", "async"),
-     "async: MultiAsyncCollector workers keep stepping while the learner updates (--num-workers of them)"),
-    ("--sync-every", HILConfig, "sync_every", int, None, "learner steps between weight pushes (--collection async)"),
+    ("--collection", HILConfig, "collection", str, COLLECTIONS,
+     "async: MultiAsyncCollector workers keep stepping while the learner updates (--num-workers of them); "
+     "ray: the same as Ray actors (RayCollector; a local cluster, or --ray-address)"),
+    ("--sync-every", HILConfig, "sync_every", int, None,
+     "learner steps between weight pushes (--collection async / ray)"),
+    ("--ray-address", HILConfig, "ray_address", str, None, "a running Ray cluster for --collection ray"),
     ("--human-device", HILConfig, "human_device", str, DEVICES,
      "a person is the operator, through this device (scripted: --human-script); default: the simulated operator"),
     ("--human-script", HILConfig, "human_script", str, None, "JSON-lines input sequence of --human-device scripted"),

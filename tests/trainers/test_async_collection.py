@@ -57,7 +57,7 @@ def test_async_collection_stores_whole_episodes_of_both_workers_at_the_configure
     obs, _ = env.reset(seed=index[0]["seed"])
     assert np.allclose(obs["state"], first["observation"][0].numpy(), atol=1e-6)
     with pytest.raises(ValueError, match="collection"):
-        HILConfig(collection="ray")
+        HILConfig(collection="threads")
 
 
 _RUN = """

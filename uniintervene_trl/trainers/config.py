@@ -9,7 +9,11 @@ from typing import Any, Literal
 from ..data.replay import HUMAN
 from ..objectives.sac import SACConfig
 
-__all__ = ["HILConfig", "METHODS", "MethodSpec", "register_method"]
+__all__ = ["COLLECTIONS", "Collection", "HILConfig", "METHODS", "MethodSpec", "register_method"]
+
+Collection = Literal["sync", "async", "ray"]
+#: how a run collects: in turns with the learner, in worker processes, or in Ray actors
+COLLECTIONS: tuple[str, ...] = ("sync", "async", "ray")
 
 
 @dataclass
@@ -91,8 +95,13 @@ class HILConfig:
             stepping their envs while the learner updates in this process (HIL-SERL's actor /
             learner split); whole episodes come back one at a time and are stored as the
             synchronous path stores them, ``utd`` learner steps per stored env step.
-        sync_every: ``collection="async"``: learner steps between weight pushes to the workers
-            (TorchRL's ``update_policy_weights_``).
+            ``"ray"``: the same with :class:`~torchrl.collectors.distributed.RayCollector`, one
+            remote ``Collector`` per worker as a Ray actor (``num_cpus=1`` each) on a local
+            Ray cluster of ``num_workers`` CPUs, or on the cluster at ``ray_address``.
+        sync_every: ``collection="async"`` / ``"ray"``: learner steps between weight pushes to
+            the workers (TorchRL's ``update_policy_weights_``).
+        ray_address: ``collection="ray"``: the address of a running Ray cluster (``None``: a
+            local one started for the run and stopped at its end).
         human_device: a person is the operator instead of the simulated one, through this device
             (``"spacemouse"``, ``"gamepad"``, ``"keyboard"``, or ``"scripted"``: a recorded input
             sequence, ``human_script``); ``None`` (default): the simulated operator. Needs
@@ -131,8 +140,9 @@ class HILConfig:
     num_workers: int = 1
     worker_frames: int = 50
     agentic: dict = field(default_factory=dict)
-    collection: Literal["sync", "async"] = "sync"
+    collection: Collection = "sync"
     sync_every: int = 100
+    ray_address: str | None = None
     human_device: str | None = None
     human_script: str | None = None
     human_view: bool = True
@@ -141,8 +151,8 @@ class HILConfig:
     def __post_init__(self):
         if self.num_workers < 1:
             raise ValueError(f"HILConfig.num_workers must be >= 1, got {self.num_workers}")
-        if self.collection not in ("sync", "async"):
-            raise ValueError(f"HILConfig.collection must be 'sync' or 'async', got {self.collection!r}")
+        if self.collection not in COLLECTIONS:
+            raise ValueError(f"HILConfig.collection must be one of {COLLECTIONS}, got {self.collection!r}")
         if self.sync_every < 1:
             raise ValueError(f"HILConfig.sync_every must be >= 1, got {self.sync_every}")
         if self.human_device is not None and self.collection != "sync":

@@ -49,6 +49,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
+from torchrl.collectors.distributed import RayCollector
 from torchrl.data import Unbounded
 from torchrl.envs import Transform
 from torchrl.record.loggers import get_logger
@@ -170,7 +171,7 @@ class HILTrainer:
             with open(os.path.join(run_dir, "config.json"), "w") as f:
                 json.dump(cfg.to_dict(), f, indent=2)
         self.logger = get_logger(cfg.logger, logger_name=run_dir, experiment_name="logs")
-        self._collector: Collector | MultiSyncCollector | MultiAsyncCollector | None = None
+        self._collector: Collector | MultiSyncCollector | MultiAsyncCollector | RayCollector | None = None
         self._human = None  # (HumanOperator, wrappers) of a person in the loop (HILConfig.human_device)
         self._updates_since_sync = 0  # collection="async": learner steps since the last weight push
         self._partial: list[list[TensorDictBase]] = []  # per worker: steps of its episode in flight
@@ -215,11 +216,16 @@ class HILTrainer:
         return self._human
 
     @property
-    def collector(self) -> Collector | MultiSyncCollector | MultiAsyncCollector:
+    def collector(self) -> Collector | MultiSyncCollector | MultiAsyncCollector | RayCollector:
         if self._collector is None:
             rng = get_rng_state()
             n = self.config.num_workers
-            if self.config.collection == "async":
+            if self.config.collection == "ray":
+                first = self.next_episode_index
+                self._collector = self._ray_collector([self._train_env_fn(first + w, n, worker=w) for w in range(n)])
+                self._worker_episode = [first + w for w in range(n)]
+                self.next_episode_index = first + n
+            elif self.config.collection == "async":
                 first = self.next_episode_index
                 self._collector = MultiAsyncCollector(
                     [self._train_env_fn(first + w, n, worker=w) for w in range(n)], self.actor,
@@ -246,6 +252,22 @@ class HILTrainer:
             self._pending_rng = None
         return self._collector
 
+    def _ray_collector(self, env_fns: list[Callable]) -> RayCollector:
+        """One remote ``Collector`` per env as a Ray actor (``num_cpus=1``), episodes first-ready first-served."""
+        cfg = self.config
+        if not cfg.ray_address:  # Ray starts workers at niceness 15: beside any other job they would starve
+            os.environ.setdefault("RAY_worker_niceness", "0")
+        env_vars = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+        init = {"address": cfg.ray_address} if cfg.ray_address else {"num_cpus": len(env_fns),
+                                                                      "include_dashboard": False}
+        collector = RayCollector(env_fns, self.actor, frames_per_batch=cfg.worker_frames,
+                                 total_frames=_UNBOUNDED_FRAMES,  # RayCollector stops at once on -1
+                                 trajs_per_batch=1, collector_kwargs={"traj_format": "cat"}, sync=False,
+                                 remote_configs={"num_cpus": 1},
+                                 ray_init_config={"runtime_env": {"env_vars": env_vars}, "log_to_driver": False, **init})
+        collector.update_policy_weights_()  # the actors start from this actor's weights
+        return collector
+
     def collect_episode(self) -> TensorDictBase:
         """Run one training episode; store it in the buffer and the episode log; return it.
 
@@ -263,7 +285,7 @@ class HILTrainer:
         round is ``worker_frames`` steps of every worker and may complete none or several.
         """
         _ = self.collector
-        if self.config.collection == "async":  # one whole episode of whichever worker finished one
+        if self.config.collection in ("async", "ray"):  # one whole episode of whichever worker finished one
             steps = next(self._iter).reshape(-1)
             w = int(steps[WORKER_KEY][0])
             episodes = [self._store_episode(steps, self._worker_episode[w])]
@@ -379,7 +401,7 @@ class HILTrainer:
                 metrics = self.learn(int(round(cfg.utd * steps)))
                 if metrics:
                     self.logger.log_metrics({f"loss/{k}": v for k, v in metrics.items()}, step=self.env_steps)
-                if metrics and cfg.collection == "async":
+                if metrics and cfg.collection in ("async", "ray"):
                     self._updates_since_sync += int(round(cfg.utd * steps))
                     if self._updates_since_sync >= cfg.sync_every:
                         self.collector.update_policy_weights_()  # the workers act with the new actor
@@ -533,6 +555,7 @@ def load_demos(path: str, obs_keys) -> TensorDictBase:
 
 #: the key of :class:`WorkerTag` (not stored: the episode log keeps the transition keys only)
 WORKER_KEY = "collector_worker"
+_UNBOUNDED_FRAMES = 2**62  # a collector's total_frames for a run that stops by its own step count
 
 
 class WorkerTag(Transform):
