@@ -7,7 +7,8 @@ Runs ``recipes/run_pipeline.py --scale small --seeds 0 --methods hil_serl uniint
 ``--out`` (default ``outputs/demo``, its own artifact root, apart from ``runs/``; re-running
 resumes / skips the finished stages), prints the HIL-SERL vs UniIntervene SR / IR table, then
 re-runs one training episode of the trained UniIntervene policy in the sim (the simulated human
-and the agentic intervention on, the run's next training-episode seed) and writes
+and the agentic intervention on; the first of the run's next training-episode seeds in which the
+trigger fires and a recovery chunk runs, and it prints which and why) and writes
 
 * ``<out>/demo.rrd`` and its blueprint ``<out>/demo.rbl``: the rerun views of
   ``uniintervene_trl.viz.EpisodeViews`` (both cameras, the TCP path with the workspace limits,
@@ -139,10 +140,15 @@ def write_episode(trajectory, cameras: dict, out_dir: str, prefix: str, *, task:
     return rrd, png, still
 
 
-def replay_episode(run_dir: str, root: str, image_size: int = 128):
+def replay_episode(run_dir: str, root: str, image_size: int = 128, tries: int = 8):
     """One training-like episode of the run's latest policy, agentic module and simulated human on.
 
-    Returns ``(trajectory, cameras, threshold, memory, limits, memory folder)`` for :func:`write_episode`.
+    The episode shows the agentic intervention at work: the run's next training-episode seeds
+    are tried in turn (up to ``tries``, without rendering) and the first in which the trigger
+    fires and a recovery chunk runs is replayed with the cameras; if none does, the first seed.
+
+    Returns ``(trajectory, cameras, threshold, memory, limits, memory folder, why)`` for
+    :func:`write_episode`; ``why`` says which episode was chosen and why.
     """
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -157,16 +163,37 @@ def replay_episode(run_dir: str, root: str, image_size: int = 128):
     agentic = build_agentic_intervention(cfg.task, acfg, cfg.obs_mode)
     with open(os.path.join(run_dir, "results.json")) as f:
         next_episode = json.load(f)["episodes"]
-    env = make_env(cfg.task, cfg.obs_mode, image_size=image_size, operator=OperatorConfig(**cfg.operator),
-                   episode_seeding=(cfg.seed, next_episode), transforms=[agentic], **cfg.env_kwargs)
-    torch.manual_seed(cfg.seed)  # the stochastic actor's draws: the same episode on every replay
+
+    def episode_env(index: int):
+        return make_env(cfg.task, cfg.obs_mode, image_size=image_size, operator=OperatorConfig(**cfg.operator),
+                        episode_seeding=(cfg.seed, index), transforms=[agentic], **cfg.env_kwargs)
+
+    chosen, why = next_episode, f"no chunk ran in the run's next {tries} training episodes: episode {next_episode}"
+    for index in range(next_episode, next_episode + tries):
+        env = episode_env(index)
+        torch.manual_seed(cfg.seed)  # the stochastic actor's draws: the same episode on every replay
+        try:
+            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+                td = env.rollout(10_000, actor, break_when_any_done=True)
+        finally:
+            env.close()
+        who = td["next", "intervener"].reshape(-1)
+        if bool((who == 1).any()):
+            step = int((who == 1).nonzero()[0])
+            chosen = index
+            why = (f"training episode {index}, the first of the run's next ones in which a chunk runs "
+                   f"({index - next_episode} before it had none): the trigger fired at step {step}, "
+                   f"{int((who == 1).sum())} agentic steps")
+            break
+    env = episode_env(chosen)
+    torch.manual_seed(cfg.seed)
     try:
         with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
             td, cameras = rendered_rollout(env, actor)
         limits = WorkspaceLimits.of_env(env)
     finally:
         env.close()
-    return td, cameras, acfg.threshold, agentic.memory, limits, acfg.path("memory", cfg.task)
+    return td, cameras, acfg.threshold, agentic.memory, limits, acfg.path("memory", cfg.task), why
 
 
 def pipeline(args: argparse.Namespace) -> None:
@@ -181,11 +208,12 @@ def pipeline(args: argparse.Namespace) -> None:
         print("$", " ".join(cmd[1:]), flush=True)
         subprocess.run(cmd, check=True)
         run_dir, root = os.path.join(args.out, "uniintervene", task, "seed_0"), args.out
-    td, cameras, threshold, memory, limits, memory_dir = replay_episode(run_dir, root, args.image_size)
+    td, cameras, threshold, memory, limits, memory_dir, why = replay_episode(run_dir, root, args.image_size)
     rrd, png, still = write_episode(td, cameras, args.out, f"{task}/uniintervene", task=task, threshold=threshold,
                                     memory=memory, limits=limits, goal_images=goal_images_of(memory_dir, memory))
     who = td["next", "intervener"].reshape(-1).numpy()
-    print(f"\nreplayed one UniIntervene training episode: {len(who)} steps, "
+    print(f"\nreplayed {why}")
+    print(f"that episode: {len(who)} steps, "
           + ", ".join(f"{INTERVENERS[k]} {int((who == k).sum())}" for k in INTERVENERS)
           + f", final progress {float(td['next', 'progress'][-1]):.2f}")
     print(f"recording: {rrd}  (open with: rerun {rrd})")
