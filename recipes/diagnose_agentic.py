@@ -8,7 +8,9 @@ human takeovers into those right after an agentic run (within 20 steps: the reco
 hold, or the human aborted it) and those with no agentic run before them (the trigger did
 not fire in time), and the agentic runs into aborted / followed by a takeover / held;
 ``unneeded`` runs began while the privileged progress was rising (the trigger fired on a
-productive policy). With ``--memory-similarity`` (UniIntervene methods) the recovery
+productive policy). Item 4 of issue 21: the trigger's delay after the operator's stagnation
+clock starts (:func:`~uniintervene_trl.metrics.trigger_delays`; median and mean), the stalls a
+takeover ended before any chunk, and the share of agentic runs cut inside the chunk. With ``--memory-similarity`` (UniIntervene methods) the recovery
 memory's top-1 cosine at the start of each agentic run is compared between runs that held and
 runs a takeover followed ("no memory item near the state"). Per (method, task) the counts are
 summed over seeds; the JSON list is what ``recipes/make_table.py`` renders.
@@ -27,7 +29,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from uniintervene_trl.data.episodes import load_episodes  # noqa: E402
-from uniintervene_trl.metrics import TASK_ORDER, takeover_sources  # noqa: E402
+from uniintervene_trl.metrics import TASK_ORDER, takeover_sources, trigger_delays  # noqa: E402
 from uniintervene_trl.results import atomic_write_text  # noqa: E402
 
 
@@ -60,15 +62,25 @@ def diagnose(run_dirs: list[str], horizon: int = 20) -> dict:
     """Summed :func:`~uniintervene_trl.metrics.takeover_sources` counts over the runs' episodes."""
     total: dict = {}
     episodes_all = []
+    delays, missed = [], 0
     for run in run_dirs:
         for ep in load_episodes(run):
             episodes_all.append(ep)
-            c = takeover_sources(ep["intervener"].reshape(-1).tolist(), ep["next", "progress"].reshape(-1).tolist(),
-                                 horizon=horizon)
+            who, progress = ep["intervener"].reshape(-1).tolist(), ep["next", "progress"].reshape(-1).tolist()
+            c = takeover_sources(who, progress, horizon=horizon)
             for k, v in c.items():
                 total[k] = total.get(k, 0) + v
             total["steps"] = total.get("steps", 0) + ep.shape[0]
+            d = trigger_delays(who, progress)
+            delays += d["delays"]
+            missed += d["missed"]
     total["episodes"] = len(episodes_all)
+    # item 4 of issue 21: the trigger's delay after the stagnation clock starts, stalls a takeover ended first,
+    # and the share of agentic runs a takeover cut inside the chunk
+    total["trigger_delay_median"] = float(np.median(delays)) if delays else None
+    total["trigger_delay_mean"] = float(np.mean(delays)) if delays else None
+    total["stalls_triggered"], total["stalls_missed"] = len(delays), missed
+    total["cut_share"] = total["aborted"] / total["agentic_runs"] if total.get("agentic_runs") else None
     return total, episodes_all
 
 
@@ -97,7 +109,9 @@ def main() -> None:
             print(f"{method:28s} {task:15s} IR {d['human_steps'] / d['steps']:.3f}  takeovers {d['takeovers']} "
                   f"(after recovery {d['after_recovery']}, without {d['without_recovery']})  agentic runs "
                   f"{d['agentic_runs']}: aborted {d['aborted']}, followed {d['followed']}, held {d['held']}, "
-                  f"unneeded {d['unneeded']}"
+                  f"unneeded {d['unneeded']}; trigger delay median {d['trigger_delay_median']} "
+                  f"({d['stalls_triggered']} stalls, {d['stalls_missed']} ended by a takeover first), cut inside the "
+                  f"chunk {d['cut_share'] if d['cut_share'] is None else round(d['cut_share'], 2)}"
                   + (f"  sim held / followed {row.get('similarity_held') or float('nan'):.3f} / "
                      f"{row.get('similarity_followed') or float('nan'):.3f}" if "similarity_runs" in row else ""))
     if args.out:

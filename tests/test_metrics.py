@@ -158,6 +158,23 @@ def test_chunk_outcomes_and_takeover_sources():
     assert takeover_sources([2, 2, 0], [0, 0, 0])["without_recovery"] == 1
 
 
+def test_trigger_delays_replay_the_operators_stagnation_clock():
+    from uniintervene_trl.metrics import trigger_delays
+
+    #        rise -> clock restarts at 3; chunk at 6 (delay 3); hand-back at 8; takeover at 11 before any chunk
+    who = [0, 0, 0, 0, 0, 0, 1, 1, 0, 0, 0, 2, 2, 0, 0]
+    progress = [0.0, 0.05, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.3, 0.5, 0.5, 0.5]
+    assert trigger_delays(who, progress) == {"delays": [3], "missed": 1}
+    # back-to-back chunks: with the fired flags the second is a stall of its own (delay 0 after the first)
+    who2, fired2 = [0, 0, 1, 1, 1, 1], [0, 0, 1, 0, 1, 0]
+    assert trigger_delays(who2, [0.0] * 6, fired2) == {"delays": [2, 0], "missed": 0}
+    assert trigger_delays(who2, [0.0] * 6) == {"delays": [2], "missed": 0}  # from intervener alone: one run
+    # a policy that keeps progressing: the clock keeps restarting, the late chunk's delay counts from the last rise
+    assert trigger_delays([0, 0, 0, 1], [0.05, 0.1, 0.15, 0.15]) == {"delays": [0], "missed": 0}
+    with pytest.raises(ValueError, match="differ in length"):
+        trigger_delays([0, 1], [0.0])
+
+
 def test_table2_uses_the_tasks_every_row_has_and_the_agentic_table_ratio():
     from uniintervene_trl.tables import TABLE2_ROWS, format_agentic_table, format_table2
 

@@ -51,6 +51,7 @@ class EpisodeLogError(OSError):
     not written); reading never modifies a file.
     """
 
+
 #: written into an upgraded run folder; a folder carrying it is never upgraded again
 LAYOUT_MARKER = "obs_layout.json"
 

@@ -19,7 +19,7 @@ not import torch.
 from __future__ import annotations
 
 from .._utils import moved_names
-from .agentic import chunk_outcomes, takeover_sources
+from .agentic import chunk_outcomes, takeover_sources, trigger_delays
 from .critic_table import PAPER_TABLE2, format_critic_table
 from .protocol import (
     METHOD_NAMES,
@@ -35,6 +35,7 @@ from .scores import auroc, binary_scores, choose_online_score, q_loss, spearman,
 __all__ = [
     "chunk_outcomes",
     "takeover_sources",
+    "trigger_delays",
     "METHOD_NAMES",
     "PAPER_TABLE1",
     "TASK_ORDER",

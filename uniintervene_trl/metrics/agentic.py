@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["chunk_outcomes", "takeover_sources"]
+__all__ = ["chunk_outcomes", "takeover_sources", "trigger_delays"]
 
 _AGENT, _HUMAN = 1, 2
 
@@ -109,3 +109,62 @@ def takeover_sources(intervener: Sequence[int], progress: Sequence[float], horiz
         if before.size >= 2 and before[-1] - before[0] >= rising:
             out["unneeded"] += 1
     return out
+
+
+def trigger_delays(intervener: Sequence[int], progress: Sequence[float], fired: Sequence[bool] | None = None,
+                   min_progress: float = 0.04) -> dict[str, list[int] | int]:
+    """How late the trigger fires in a stall: steps from the stagnation clock's start to the chunk (issue 21 item 4).
+
+    Replays the simulated operator's stagnation clock (``ur7e_envs.operator``) over the policy's
+    steps: it starts when the policy gets control (episode start, the end of a takeover or of a
+    chunk) and restarts at every rise of the privileged progress by ``min_progress`` (the
+    operator's default). A stall ends with a chunk (its delay is the chunk's start minus the
+    clock's start; a chunk right after a chunk: 0) or with a human takeover before any chunk
+    (``missed``: the trigger came too late or not at all).
+
+    Args:
+        intervener: per step 0 (policy), 1 (agentic) or 2 (human).
+        progress: per step, the privileged task progress after the step.
+        fired: per step, whether a chunk started (``None``: the first step of each agentic run,
+            so back-to-back chunks count once).
+        min_progress: the progress rise that restarts the clock.
+
+    Returns:
+        ``delays`` (one per chunk that ended a stall, in steps) and ``missed``.
+
+    Examples:
+        >>> trigger_delays([0, 0, 0, 0, 1, 1, 0, 0, 2, 2], [0, .1, .1, .1, .1, .1, .1, .1, .1, .1])
+        {'delays': [2], 'missed': 1}
+    """
+    who = np.asarray(intervener, dtype=np.int64).reshape(-1)
+    prog = np.asarray(progress, dtype=np.float64).reshape(-1)
+    if fired is None:
+        starts = (who == _AGENT) & np.concatenate([[True], who[:-1] != _AGENT])
+    else:
+        starts = np.asarray(fired, dtype=bool).reshape(-1)
+    if not (who.shape == prog.shape == starts.shape):
+        raise ValueError(f"intervener, progress and fired differ in length: {who.shape}, {prog.shape}, {starts.shape}")
+    delays: list[int] = []
+    missed = 0
+    onset: int | None = None
+    reference = 0.0
+    for t in range(len(who)):
+        if starts[t]:
+            if onset is not None:
+                delays.append(t - onset)
+            elif t and who[t - 1] == _AGENT:  # a back-to-back chunk: the clock started at the last one's end
+                delays.append(0)
+            onset = None
+        elif who[t] == _HUMAN:
+            if onset is not None:
+                missed += 1
+            onset = None
+        elif who[t] == _AGENT:
+            continue
+        elif onset is None:  # the policy gets control: the clock starts
+            onset, reference = t, prog[t - 1] if t else 0.0
+            if prog[t] >= reference + min_progress:
+                onset, reference = t + 1, prog[t]
+        elif prog[t] >= reference + min_progress:  # progress: the clock restarts after this step
+            onset, reference = t + 1, prog[t]
+    return {"delays": delays, "missed": missed}
