@@ -20,10 +20,11 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from .metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
+from .results import latest_runs
 
 __all__ = ["METHOD_ORDER", "PAPER_RETRIEVAL", "aggregate_records", "format_table1_runs", "format_seed_table",
            "settings_note", "format_recovery_tables", "recovery_target_met", "format_screening_table",
-           "run_levers", "format_lever_seeds_table", "SCREENING_SEEDS", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
+           "run_levers", "format_lever_seeds_table", "format_variant_runs_table", "SCREENING_SEEDS", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
            "critic_variant_metrics", "format_agentic_diagnosis", "format_agentic_table", "format_table2"]
 
 #: the row order of Table 1 (other methods follow in name order)
@@ -229,6 +230,50 @@ def format_screening_table(runs: Sequence[Mapping], method: str = "hil_serl",
         thirds = " / ".join(f"{100 * x:.0f}" for x in r.get("ir_thirds", [])) or "–"
         out.append(f"| {r['task']} | {r['seed']} | {run_levers(r)} | {evals} | {100 * r['sr']:.0f} | "
                    f"{100 * r['ir']:.1f} | {thirds} | {r.get('wall_clock_s', 0) / 60:.0f} | {r.get('commit', '–')} |")
+    return "\n".join(out)
+
+
+def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mapping], baseline: str = "hil_serl") -> str:
+    """Agentic runs of a variant (another recovery artifact, an operator variant) beside the protocol's rows.
+
+    One row per variant run (its non-default settings in words, :func:`run_levers`), then the
+    latest protocol record of the same method, task and seed from ``runs`` and of the baseline
+    (HIL-SERL) on that seed: SR, IR, IR / IR(baseline, same seed), triggers per episode and the
+    online recovery rate. The variants are kept in their own results file so they never replace
+    the protocol's rows.
+
+    Examples:
+        >>> base = {"method": "hil_serl", "task": "PickEggplant", "seed": 0, "sr": 0.9, "ir": 0.4, "config": {}}
+        >>> var = {"method": "uniintervene", "task": "PickEggplant", "seed": 0, "sr": 0.8, "ir": 0.3,
+        ...        "config": {"operator": {"pause_during_agentic": True}}, "recovery_rate": 0.5,
+        ...        "triggers_per_episode": 1.0, "commit": "abc"}
+        >>> print("\\n".join(format_variant_runs_table([var], [base]).splitlines()[2:]))
+        | PickEggplant | 0 | HIL-SERL: protocol | 90 | 40.0 | 1.00 | -- | -- | -- |
+        | PickEggplant | 0 | HIL-SERL + UniIntervene: operator.pause_during_agentic True | 80 | 30.0 | 0.75 | 1.00 | 0.50 | abc |
+    """
+    latest = {(r["method"], r["task"], r["seed"]): r for r in latest_runs(runs)}
+    out = ["| Task | seed | run | SR (%) | IR (%) | IR / IR(HIL-SERL, same seed) | triggers / episode | "
+           "online recovery rate | commit |", "|---|---|---|---|---|---|---|---|---|"]
+
+    def row(r: Mapping, label: str, base: Mapping | None) -> str:
+        ratio = r["ir"] / base["ir"] if base and base.get("ir") and r.get("ir") is not None else None
+        trig, rec = r.get("triggers_per_episode"), r.get("recovery_rate")
+        return "| " + " | ".join([
+            r["task"], str(r["seed"]), label, _pct(r.get("sr")), _pct(r.get("ir"), ".1f"),
+            "--" if ratio is None else f"{ratio:.2f}", "--" if trig is None else f"{trig:.2f}",
+            "--" if rec is None else f"{rec:.2f}", str(r.get("commit") or "--")]) + " |"
+
+    def order(r: Mapping) -> tuple:
+        return TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99, r["seed"], r["method"]
+
+    shown: set = set()
+    for v in sorted(variants, key=order):
+        base = latest.get((baseline, v["task"], v["seed"]))
+        for ref in (base, latest.get((v["method"], v["task"], v["seed"]))):
+            if ref is not None and (ref["method"], ref["task"], ref["seed"]) not in shown:
+                shown.add((ref["method"], ref["task"], ref["seed"]))
+                out.append(row(ref, f"{METHOD_NAMES.get(ref['method'], ref['method'])}: protocol", base))
+        out.append(row(v, f"{METHOD_NAMES.get(v['method'], v['method'])}: {run_levers(v)}", base))
     return "\n".join(out)
 
 
