@@ -92,6 +92,9 @@ def main() -> None:
     p.add_argument("--horizon", type=int, default=20)
     p.add_argument("--memory-similarity", action="store_true")
     p.add_argument("--out", default=None, help="JSON list of the per (method, task) diagnoses")
+    p.add_argument("--variant", default=None,
+                   help="label the rows (e.g. 'operator pauses during chunks'); with --out, rows of the same method, "
+                        "task and variant already in the file are replaced, the others kept")
     args = p.parse_args()
     torch.set_num_threads(1)
     rows = []
@@ -103,6 +106,8 @@ def main() -> None:
                 continue
             d, episodes = diagnose(dirs, args.horizon)
             row = {"method": method, "task": task, "seeds": len(dirs), **d}
+            if args.variant:
+                row["variant"] = args.variant
             if args.memory_similarity and method.startswith("uniintervene") and method != "uniintervene_no_memory_goal":
                 row.update(_memory_similarity(task, args.runs, episodes))
             rows.append(row)
@@ -115,6 +120,11 @@ def main() -> None:
                   + (f"  sim held / followed {row.get('similarity_held') or float('nan'):.3f} / "
                      f"{row.get('similarity_followed') or float('nan'):.3f}" if "similarity_runs" in row else ""))
     if args.out:
+        if args.variant is not None and os.path.exists(args.out):
+            with open(args.out) as f:
+                old = json.load(f)
+            new = {(r["method"], r["task"], r.get("variant")) for r in rows}
+            rows = [r for r in old if (r["method"], r["task"], r.get("variant")) not in new] + rows
         atomic_write_text(args.out, json.dumps(rows, indent=1) + "\n")
         print(f"wrote {args.out}")
 

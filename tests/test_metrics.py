@@ -189,3 +189,24 @@ def test_table2_uses_the_tasks_every_row_has_and_the_agentic_table_ratio():
     runs.append(_rec("hil_serl", "PickEggplant", 0, 1.0, ir=0.4, steps=100))
     row = [r for r in format_agentic_table(runs).splitlines() if "| PickEggplant | HIL-SERL + UniIntervene |" in r][0]
     assert row.split("|")[7].strip() == "0.50"  # IR 0.2 / 0.4
+
+
+def test_variant_runs_sit_beside_the_protocol_rows_of_their_seed():
+    from uniintervene_trl.tables import format_agentic_diagnosis, format_variant_runs_table
+
+    protocol = [_rec("hil_serl", "PickEggplant", 0, 0.9, ir=0.4, steps=100),
+                _rec("uniintervene", "PickEggplant", 0, 0.7, ir=0.38, steps=100),
+                _rec("uniintervene", "PickEggplant", 1, 0.8, ir=0.30, steps=100)]
+    variant = {**_rec("uniintervene", "PickEggplant", 0, 0.6, ir=0.3, steps=100),
+               "config": {"agentic.recovery": "runs/x/{task}"}, "recovery_rate": 0.32, "commit": "abc"}
+    rows = [line.split("|")[3].strip() for line in format_variant_runs_table([variant], protocol).splitlines()[2:]]
+    assert rows == ["HIL-SERL: protocol", "HIL-SERL + UniIntervene: protocol",
+                    "HIL-SERL + UniIntervene: agentic.recovery runs/x/{task}"]  # seed 1 is not this variant's
+    last = [c.strip() for c in format_variant_runs_table([variant], protocol).splitlines()[-1].split("|")]
+    assert last[4:7] == ["60", "30.0", "0.75"]  # IR 0.3 / HIL-SERL's 0.4 on the same seed
+    diag = {"method": "uniintervene", "task": "PickEggplant", "seeds": 1, "steps": 100, "human_steps": 30,
+            "takeovers": 4, "after_recovery": 3, "without_recovery": 1, "human_after_recovery": 20,
+            "agentic_runs": 5, "aborted": 1, "followed": 1, "held": 3, "unneeded": 0, "variant": "l1 head",
+            "trigger_delay_median": 9.0, "stalls_triggered": 6, "stalls_missed": 2}
+    line = format_agentic_diagnosis([diag]).splitlines()[2]
+    assert "HIL-SERL + UniIntervene (l1 head)" in line and line.endswith("| 9 | 2 of 8 |")

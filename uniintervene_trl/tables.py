@@ -585,23 +585,31 @@ def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
         ...        "takeovers": 4, "after_recovery": 3, "without_recovery": 1, "human_after_recovery": 30,
         ...        "agentic_runs": 5, "aborted": 2, "followed": 1, "held": 2, "unneeded": 1}
         >>> format_agentic_diagnosis([row]).splitlines()[2]
-        '| PickEggplant | HIL-SERL + UniIntervene | 1 | 40.0 | 4 | 3 (75%) | 1 | 5 | 2 | 1 | 2 | 1 | -- |'
+        '| PickEggplant | HIL-SERL + UniIntervene | 1 | 40.0 | 4 | 3 (75%) | 1 | 5 | 2 | 1 | 2 | 1 | -- | -- | -- |'
+
+    A row's ``variant`` (``diagnose_agentic.py --variant``) follows its method's name; the trigger
+    delay columns (issue 21 item 4) show ``--`` for rows diagnosed before they existed.
     """
     head = ("| Task | method | seeds | IR (%) | takeovers | after an agentic run | with none before | agentic runs "
             "| aborted by the human | takeover within 20 steps | held | began while progress rose "
-            "| memory top-1 held / followed |")
+            "| memory top-1 held / followed | trigger delay (median steps) | stalls a takeover ended first |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     order = {m: i for i, m in enumerate(METHOD_ORDER)}
     for r in sorted(rows, key=lambda r: (TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99,
-                                         order.get(r["method"], 99), r["method"])):
+                                         order.get(r["method"], 99), r["method"], r.get("variant", ""))):
         t = max(r["takeovers"], 1)
         sim = (f"{_f(r.get('similarity_held'))} / {_f(r.get('similarity_followed'))}"
                if r.get("similarity_runs") else "--")
+        delay = r.get("trigger_delay_median")
+        stalls = r.get("stalls_triggered")
+        name = METHOD_NAMES.get(r["method"], r["method"]) + (f" ({r['variant']})" if r.get("variant") else "")
         lines.append("| " + " | ".join([
-            r["task"], METHOD_NAMES.get(r["method"], r["method"]), str(r["seeds"]),
+            r["task"], name, str(r["seeds"]),
             f"{100 * r['human_steps'] / max(r['steps'], 1):.1f}", str(r["takeovers"]),
             f"{r['after_recovery']} ({100 * r['after_recovery'] / t:.0f}%)", str(r["without_recovery"]),
             str(r["agentic_runs"]), str(r["aborted"]), str(r["followed"]), str(r["held"]), str(r["unneeded"]), sim,
+            "--" if delay is None else f"{delay:.0f}",
+            "--" if stalls is None else f"{r['stalls_missed']} of {stalls + r['stalls_missed']}",
         ]) + " |")
     lines += ["", "Counts over the training episodes of every seed. A takeover is a run of human steps; \"after an "
                   "agentic run\": one ended within 20 steps before it. An agentic run is a stretch of consecutive "
