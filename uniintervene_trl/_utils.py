@@ -11,7 +11,7 @@ import tempfile
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
-__all__ = ["atomic_dir", "moved_names"]
+__all__ = ["atomic_dir", "moved_names", "ray_init_kwargs"]
 
 
 @contextlib.contextmanager
@@ -70,3 +70,22 @@ def moved_names(module: str, homes: Mapping[str, str]) -> Callable[[str], Any]:
         return value
 
     return __getattr__
+
+
+def ray_init_kwargs(address: str | None, num_cpus: int) -> dict[str, Any]:
+    """``ray.init`` arguments of this package's Ray work: the cluster at ``address``, or a local one of ``num_cpus``.
+
+    The workers run one thread each (``OMP_NUM_THREADS=1``) with this process's ``MUJOCO_GL``. For a
+    local cluster ``RAY_worker_niceness=0`` is set (if unset): Ray starts its workers at niceness 15,
+    and beside any other job on the machine they would starve.
+
+    Examples:
+        >>> sorted(ray_init_kwargs(None, 2))
+        ['include_dashboard', 'log_to_driver', 'num_cpus', 'runtime_env']
+    """
+    if not address:
+        os.environ.setdefault("RAY_worker_niceness", "0")
+    env_vars = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    where = {"address": address} if address else {"num_cpus": num_cpus, "include_dashboard": False}
+    return {"runtime_env": {"env_vars": env_vars}, "log_to_driver": False, **where}
+

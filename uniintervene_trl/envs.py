@@ -83,11 +83,16 @@ def task_instruction(task: str) -> str:
         >>> task_instruction("Reach")
         'move the gripper to the target point'
     """
+    return _task_class(task).instruction
+
+
+def _task_class(task: str) -> type:
+    """A task's env class, from its registered entry point (no env is built)."""
     import gymnasium as gym
     import ur7e_envs
 
     mod, cls = gym.spec(ur7e_envs.env_id(task)).entry_point.split(":")
-    return getattr(importlib.import_module(mod), cls).instruction
+    return getattr(importlib.import_module(mod), cls)
 
 
 def task_frame_slice(task: str) -> tuple[int, int]:
@@ -101,12 +106,9 @@ def task_frame_slice(task: str) -> tuple[int, int]:
         >>> task_frame_slice("PickEggplant")  # the eggplant centre
         (22, 25)
     """
-    import gymnasium as gym
-    import ur7e_envs
     from ur7e_envs.base import PROPRIO_DIM
 
-    mod, cls = gym.spec(ur7e_envs.env_id(task)).entry_point.split(":")
-    frame = getattr(importlib.import_module(mod), cls).task_frame_features
+    frame = _task_class(task).task_frame_features
     if frame is None:
         raise ValueError(f"task {task!r} defines no task frame (task_frame_features is None)")
     return PROPRIO_DIM + frame[0], PROPRIO_DIM + frame[1]

@@ -48,7 +48,8 @@ _MESSAGES = ArtifactMessages.named("recovery-policy")
 
 
 # ------------------------------------------------------------------------------ goal frame
-def goal_in_task_frame(obs: torch.Tensor, goal: torch.Tensor, task_frame: tuple[int, int]) -> torch.Tensor:
+def goal_in_task_frame(obs: torch.Tensor, goal: torch.Tensor, task_frame: tuple[int, int],
+                       goal_origin: torch.Tensor | None = None) -> torch.Tensor:
     """A memory goal moved into the current episode's task frame, relative to now (issue 21 item 3d).
 
     The goal state ``goal [..., d]`` (``d <= obs.shape[-1]``, the same layout as the state
@@ -63,6 +64,8 @@ def goal_in_task_frame(obs: torch.Tensor, goal: torch.Tensor, task_frame: tuple[
         obs: the current state ``[..., D]``.
         goal: the goal state ``[..., d]`` (``o_g``, or the prefix ``s_g``).
         task_frame: ``(start, stop)`` of the task frame's origin in the state.
+        goal_origin: the goal episode's origin ``[..., 3]`` when ``goal`` ends before it (a
+            proprio-only ``s_g``: then only its TCP entry moves); default ``goal[..., start:stop]``.
 
     Examples:
         >>> obs = torch.tensor([0.1, 0.0, 0.2, 1.0, 0.5, 0.0, 0.0])  # tcp (3), gripper, origin (3)
@@ -72,13 +75,13 @@ def goal_in_task_frame(obs: torch.Tensor, goal: torch.Tensor, task_frame: tuple[
     """
     a, b = task_frame
     d = goal.shape[-1]
-    obs = obs.to(goal.dtype).expand(*goal.shape[:-1], obs.shape[-1])
-    shift = obs[..., a:b] - goal[..., a:b] if d >= b else None
-    if shift is None:
+    if goal_origin is None and d < b:
         raise ValueError(f"the goal ({d} dims) does not hold the task frame's origin at {task_frame}")
+    obs = obs.to(goal.dtype).expand(*goal.shape[:-1], obs.shape[-1])
     moved = goal.clone()
-    moved[..., 0:3] += shift
-    moved[..., a:b] = obs[..., a:b]
+    moved[..., 0:3] += obs[..., a:b] - (goal[..., a:b] if goal_origin is None else goal_origin.to(goal.dtype))
+    if d >= b:
+        moved[..., a:b] = obs[..., a:b]
     return moved - obs[..., :d]
 
 
@@ -358,16 +361,9 @@ class RecoveryPolicy(nn.Module):
         frame = self.config.task_frame
         dtype = self.obs_loc.dtype
         obs, goal_obs = obs.to(dtype), goal_obs.to(dtype)
-        moved_obs = goal_in_task_frame(obs, goal_obs, frame)
-        if goal_state is None:
-            return moved_obs, None
-        goal_state = goal_state.to(dtype)
-        if goal_state.shape[-1] >= frame[1]:
-            return moved_obs, goal_in_task_frame(obs, goal_state, frame)
-        shift = (obs[..., frame[0]:frame[1]] - goal_obs[..., frame[0]:frame[1]]).expand(*goal_state.shape[:-1], 3)
-        moved_state = goal_state.clone()
-        moved_state[..., 0:3] += shift
-        return moved_obs, moved_state - obs.expand(*goal_state.shape[:-1], obs.shape[-1])[..., :goal_state.shape[-1]]
+        moved_state = None if goal_state is None else goal_in_task_frame(
+            obs, goal_state.to(dtype), frame, goal_origin=goal_obs[..., frame[0]:frame[1]])
+        return goal_in_task_frame(obs, goal_obs, frame), moved_state
 
     def _encode(self, x: RecoveryInputs, loc: torch.Tensor, scale: torch.Tensor, what: str) -> torch.Tensor:
         """The standardized state (and cameras) of one observation through the encoder, if any."""

@@ -30,6 +30,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from .._utils import ray_init_kwargs
 from ..results import append_run, config_diff, git_commit, load_runs, run_record
 from .checkpoints import COMPLETE_MARKER
 from .config import HILConfig
@@ -188,13 +189,9 @@ def run_grid(runs: Sequence[GridRun], *, address: str | None = None, num_cpus: i
             todo.append(run)
     if not todo:
         return result
-    env_vars = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     started_here = not ray.is_initialized()
     if started_here:
-        if not address:  # Ray starts workers at niceness 15: beside any other job they would starve
-            os.environ.setdefault("RAY_worker_niceness", "0")
-        init = {"address": address} if address else {"num_cpus": num_cpus, "include_dashboard": False}
-        ray.init(runtime_env={"env_vars": env_vars}, log_to_driver=False, **init)
+        ray.init(**ray_init_kwargs(address, num_cpus))
     task = ray.remote(num_cpus=1, max_retries=0)(execute_run)
     pending = {task.remote(run, commit): (run, 0) for run in todo}
     bar = tqdm(total=len(runs), initial=len(result.skipped), desc="grid", disable=not progress)

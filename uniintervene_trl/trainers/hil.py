@@ -56,7 +56,7 @@ from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
 
 from .._keys import obs_keys
-from .._utils import atomic_dir
+from .._utils import atomic_dir, ray_init_kwargs
 from ..collectors.weight_sync import WorkerWatchingWeightSync
 from ..data.episodes import EpisodeLog, select_transition_keys
 from ..data.nstep import nstep_transitions
@@ -255,16 +255,11 @@ class HILTrainer:
     def _ray_collector(self, env_fns: list[Callable]) -> RayCollector:
         """One remote ``Collector`` per env as a Ray actor (``num_cpus=1``), episodes first-ready first-served."""
         cfg = self.config
-        if not cfg.ray_address:  # Ray starts workers at niceness 15: beside any other job they would starve
-            os.environ.setdefault("RAY_worker_niceness", "0")
-        env_vars = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-        init = {"address": cfg.ray_address} if cfg.ray_address else {"num_cpus": len(env_fns),
-                                                                      "include_dashboard": False}
         collector = RayCollector(env_fns, self.actor, frames_per_batch=cfg.worker_frames,
                                  total_frames=_UNBOUNDED_FRAMES,  # RayCollector stops at once on -1
                                  trajs_per_batch=1, collector_kwargs={"traj_format": "cat"}, sync=False,
                                  remote_configs={"num_cpus": 1},
-                                 ray_init_config={"runtime_env": {"env_vars": env_vars}, "log_to_driver": False, **init})
+                                 ray_init_config=ray_init_kwargs(cfg.ray_address, len(env_fns)))
         collector.update_policy_weights_()  # the actors start from this actor's weights
         return collector
 
