@@ -1,22 +1,27 @@
 """Collection in Ray actors (``HILConfig.collection="ray"``, TorchRL's ``RayCollector``) on a local 2-CPU cluster.
 
-One test, because a Ray cluster takes tens of seconds to start: whole episodes of both actors,
-the configured UTD, the recorded seeds restoring each episode's start, and a resume from the
-checkpoint on the same path.
+One test, because a Ray cluster takes tens of seconds to start: a Ray actor killed (SIGKILL)
+after the first checkpoint stops the run with a clear error naming the worker, the checkpoint
+intact; the resumed run then has whole episodes of both actors, the configured UTD, and the
+recorded seeds restoring each episode's start.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import signal
+import time
 
 import numpy as np
 import pytest
 import ur7e_envs
 
+from uniintervene_trl.collectors.weight_sync import CollectorWorkerDied
 from uniintervene_trl.data.episodes import load_episodes
 from uniintervene_trl.objectives import SACConfig
 from uniintervene_trl.trainers import HILConfig, HILTrainer
+from uniintervene_trl.trainers.checkpoints import read_checkpoint
 
 pytest.importorskip("ray")
 
@@ -29,13 +34,35 @@ def _index(run_dir):
         return [json.loads(line) for line in f]
 
 
-def test_ray_collection_stores_whole_episodes_of_both_actors_and_resumes(tmp_path, monkeypatch):
+class _KillsActorAtFirstCheckpoint(HILTrainer):
+    """Kills the process of Ray actor 1 (SIGKILL) right after the first checkpoint is written."""
+
+    killed_pid: int | None = None
+
+    def save_checkpoint(self):
+        out = super().save_checkpoint()
+        if self.killed_pid is None:
+            import ray
+
+            actor = self.collector.remote_collectors[1]
+            self.killed_pid = ray.get(actor.__ray_call__.remote(lambda _self: os.getpid()))
+            os.kill(self.killed_pid, signal.SIGKILL)
+        return out
+
+
+def test_ray_collection_survives_a_killed_actor_and_resumes_with_whole_episodes(tmp_path, monkeypatch):
     monkeypatch.setenv("MUJOCO_GL", "egl")
     run_dir = str(tmp_path / "run")
-    first = HILTrainer(HILConfig(total_steps=200, checkpoint_every=100, utd=1.0, **TINY), run_dir).train()
-    assert first["achieved_utd"] == pytest.approx(1.0, abs=0.01)
+    trainer = _KillsActorAtFirstCheckpoint(HILConfig(total_steps=300, checkpoint_every=100, utd=1.0, **TINY), run_dir)
+    start = time.monotonic()
+    with pytest.raises(CollectorWorkerDied, match=r"collector worker 1 died .*latest checkpoint \(1\d\d env steps"):
+        trainer.train()
+    assert time.monotonic() - start < 120  # bounded: never a hang
+    ckpt = read_checkpoint(os.path.join(run_dir, "checkpoints", "latest"))  # intact, loadable
+    assert 100 <= ckpt["counters"]["env_steps"] < 300
     summary = HILTrainer(HILConfig(total_steps=300, checkpoint_every=100, utd=1.0, **TINY), run_dir,
                          resume=True).train()
+    assert summary["achieved_utd"] == pytest.approx(1.0, abs=0.01)
     index = _index(run_dir)
     eps = load_episodes(run_dir)
     assert [e["episode"] for e in index] == list(range(len(index))) and len(eps) == len(index)

@@ -38,6 +38,7 @@ extra env transforms (e.g. the agentic intervention) the same way.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import os
@@ -57,7 +58,7 @@ from tqdm.auto import tqdm
 
 from .._keys import obs_keys
 from .._utils import atomic_dir, ray_init_kwargs
-from ..collectors.weight_sync import WorkerWatchingWeightSync
+from ..collectors.weight_sync import CollectorWorkerDied, WorkerWatchingWeightSync
 from ..data.episodes import EpisodeLog, select_transition_keys
 from ..data.nstep import nstep_transitions
 from ..data.replay import AGENT, HUMAN, InterventionReplayBuffer, tag_transitions
@@ -174,6 +175,8 @@ class HILTrainer:
         self._collector: Collector | MultiSyncCollector | MultiAsyncCollector | RayCollector | None = None
         self._human = None  # (HumanOperator, wrappers) of a person in the loop (HILConfig.human_device)
         self._updates_since_sync = 0  # collection="async": learner steps since the last weight push
+        self._checkpointed_steps: int | None = None  # env steps of the latest checkpoint (None: none yet)
+        self._ray_actors: list = []  # collection="ray": the remote collectors, in worker order
         self._partial: list[list[TensorDictBase]] = []  # per worker: steps of its episode in flight
         self._worker_episode: list[int] = []  # per worker: index of its episode in flight
         self._ready: list[TensorDictBase] = []  # stored episodes collect_episode has not returned yet
@@ -260,8 +263,49 @@ class HILTrainer:
                                  trajs_per_batch=1, collector_kwargs={"traj_format": "cat"}, sync=False,
                                  remote_configs={"num_cpus": 1},
                                  ray_init_config=ray_init_kwargs(cfg.ray_address, len(env_fns)))
+        self._ray_actors = list(collector.remote_collectors)  # the collector forgets them when it shuts down
         collector.update_policy_weights_()  # the actors start from this actor's weights
         return collector
+
+    @contextlib.contextmanager
+    def _ray_actor_deaths(self):
+        """On the ray path, a dead Ray actor becomes :class:`CollectorWorkerDied` naming the worker and the
+        checkpoint the run can resume from.
+
+        Ray raises ``RayActorError`` (with the actor's id) from ``ray.get`` on the dead actor's task;
+        a weight push to it fails in torch.distributed's transport instead (a ``RuntimeError``), and
+        then each actor is pinged (10 s each) to find the dead one; with all alive the error is
+        raised as it was.
+        """
+        if self.config.collection != "ray":
+            yield
+            return
+        import ray
+        from ray.exceptions import RayActorError
+
+        try:
+            yield
+        except (RayActorError, RuntimeError) as e:
+            ids = [a._actor_id.hex() for a in self._ray_actors]
+            if isinstance(e, RayActorError):
+                dead = ids.index(e.actor_id) if e.actor_id in ids else None
+            else:
+                dead = None
+                for w, actor in enumerate(self._ray_actors):
+                    try:
+                        ray.get(actor.__ray_ready__.remote(), timeout=10)
+                    except Exception:  # noqa: BLE001 -- dead, gone or not answering: that is the one
+                        dead = w
+                        break
+                if dead is None:
+                    raise
+            worker = f"collector worker {dead}" if dead is not None else "a collector worker"
+            raise CollectorWorkerDied(
+                f"the Ray actor of {worker} died ({type(e).__name__}: {str(e).splitlines()[0]}) at {self.env_steps} "
+                "env steps; the run stops "
+                + (f"here and its latest checkpoint ({self._checkpointed_steps} env steps, {self.ckpt_dir!r}) is "
+                   "intact: --resume continues from it" if self._checkpointed_steps is not None else
+                   "here, before its first checkpoint")) from e
 
     def collect_episode(self) -> TensorDictBase:
         """Run one training episode; store it in the buffer and the episode log; return it.
@@ -281,7 +325,8 @@ class HILTrainer:
         """
         _ = self.collector
         if self.config.collection in ("async", "ray"):  # one whole episode of whichever worker finished one
-            steps = next(self._iter).reshape(-1)
+            with self._ray_actor_deaths():
+                steps = next(self._iter).reshape(-1)
             w = int(steps[WORKER_KEY][0])
             episodes = [self._store_episode(steps, self._worker_episode[w])]
             self._worker_episode[w] += self.config.num_workers
@@ -399,7 +444,8 @@ class HILTrainer:
                 if metrics and cfg.collection in ("async", "ray"):
                     self._updates_since_sync += int(round(cfg.utd * steps))
                     if self._updates_since_sync >= cfg.sync_every:
-                        self.collector.update_policy_weights_()  # the workers act with the new actor
+                        with self._ray_actor_deaths():
+                            self.collector.update_policy_weights_()  # the workers act with the new actor
                         self._updates_since_sync = 0
                 elif metrics and cfg.num_workers > 1:
                     self.collector.update_policy_weights_()  # the workers act with the new actor
@@ -488,6 +534,7 @@ class HILTrainer:
             raise RunFolderError(f"could not write the checkpoint at {self.env_steps} env steps to {self.ckpt_dir!r}: "
                                  f"{e} (a full disk or an unwritable folder?); the previous checkpoint is left as it "
                                  "was") from e
+        self._checkpointed_steps = self.env_steps
         return self.ckpt_dir
 
     def _read_checkpoint(self) -> dict:
@@ -509,6 +556,7 @@ class HILTrainer:
         self.evals = json.loads(state["evals"])
         self.buffer.loads(os.path.join(self.ckpt_dir, "buffer"))
         self.episode_log.truncate(self.episodes)
+        self._checkpointed_steps = self.env_steps
 
 
 #: settings a resumed run must share with the run in its folder (the checkpoint's networks, data and seeds)
