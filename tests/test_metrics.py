@@ -210,3 +210,20 @@ def test_variant_runs_sit_beside_the_protocol_rows_of_their_seed():
             "trigger_delay_median": 9.0, "stalls_triggered": 6, "stalls_missed": 2}
     line = format_agentic_diagnosis([diag]).splitlines()[2]
     assert "HIL-SERL + UniIntervene (l1 head)" in line and line.endswith("| 9 | 2 of 8 |")
+
+
+def test_collection_table_puts_each_path_beside_the_sync_row_of_its_task():
+    from uniintervene_trl.tables import format_collection_table
+
+    runs = [_rec("hil_serl", "PickEggplant", s, sr, ir=0.4, steps=1000, human_steps=h, wall_clock_s=w, achieved_utd=1.0)
+            for s, sr, h, w in ((0, 0.9, 400, 600.0), (1, 0.5, 200, 900.0))]  # old records: no collection field
+    runs += [_rec("hil_serl", "PickEggplant", s, 1.0, ir=0.3, steps=1000, human_steps=300, wall_clock_s=500.0,
+                  collection="async", config={"collection": "async", "num_workers": 2}, achieved_utd=0.99)
+             for s in (0, 1)]
+    runs.append(_rec("bc", "PickEggplant", 0, 0.2))  # another method: not in the table
+    lines = format_collection_table(runs).splitlines()
+    assert len(lines) == 4
+    sync = [c.strip() for c in lines[2].strip("|").split("|")]
+    assert sync[:8] == ["PickEggplant", "sync", "1", "0 1", "90 / 50", "70", "30.0", "1.00"]  # IR pooled: 600 / 2000
+    asy = [c.strip() for c in lines[3].strip("|").split("|")]
+    assert asy[1:3] == ["async", "2"] and asy[8:10] == ["8.3", "1.50"]  # 750 s / 500 s

@@ -61,9 +61,19 @@ def test_run_record_from_a_hil_summary():
     assert r["config"] == {"utd": 2.0, "sac.n_step": 3}
     assert r["evals"] == [{"env_step": 320, "sr": 0.2}, {"env_step": 640, "sr": 0.4}]
     assert r["failed_max_progress"] == 0.3 and r["human_steps"] == 160 and r["run_dir"] == "runs/x"
+    assert "collection" not in r and "achieved_utd" not in r  # not in this summary / config
     with pytest.raises(ResultsError, match="final_eval"):
         run_record({"task": "Reach", "method": "bc", "seed": 0}, config={}, default_config={}, wall_clock_s=1,
                    commit=None, steps=1)
+
+
+def test_run_record_names_the_collection_path_and_the_achieved_utd():
+    summary = {"task": "Reach", "method": "hil_serl", "seed": 0, "env_steps": 600, "ir": 0.2, "learner_updates": 598,
+               "achieved_utd": 598 / 600, "final_eval": {"success_rate": 0.5}}
+    r = run_record(summary, config={"collection": "async", "num_workers": 2},
+                   default_config={"collection": "sync", "num_workers": 1}, wall_clock_s=1.0, commit="abc")
+    assert (r["collection"], r["learner_updates"], r["achieved_utd"]) == ("async", 598, 0.9967)
+    assert r["config"] == {"collection": "async", "num_workers": 2}
 
 
 def test_git_commit_matches_head():

@@ -178,7 +178,8 @@ def run_record(summary: Mapping, *, config: Mapping, default_config: Mapping, wa
 
     A HIL summary (:meth:`~uniintervene_trl.trainers.HILTrainer.summary`) gives ``steps`` (its
     ``env_steps``), ``ir``, ``ir_thirds``, ``training_success`` (``train_success``), and the
-    extra fields ``human_steps``, ``episodes``, ``evals`` (``[{"env_step", "sr"}]``). A BC result
+    extra fields ``human_steps``, ``episodes``, ``learner_updates``, ``achieved_utd``, ``evals``
+    (``[{"env_step", "sr"}]``); a config with ``collection`` gives the ``collection`` field. A BC result
     has no ``env_steps``: pass ``steps`` (its gradient steps) and ``steps_unit="gradient_steps"``;
     its ``ir``, ``ir_thirds`` and ``training_success`` are ``None``. Both give ``sr`` and
     ``failed_max_progress`` from ``final_eval``, and ``date`` (UTC, ISO 8601). An agentic run
@@ -237,9 +238,13 @@ def run_record(summary: Mapping, *, config: Mapping, default_config: Mapping, wa
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "failed_max_progress": final.get("failed_max_progress"),
     }
-    for key in ("human_steps", "episodes"):
+    for key in ("human_steps", "episodes", "learner_updates"):
         if summary.get(key) is not None:
             record[key] = int(summary[key])
+    if summary.get("achieved_utd") is not None:  # learner steps per env step, as run (issue 24)
+        record["achieved_utd"] = round(float(summary["achieved_utd"]), 4)
+    if "collection" in config:  # how the run collected: "sync", "async" or "ray" (issue 24)
+        record["collection"] = config["collection"]
     agentic = final.get("agentic")
     if agentic is not None:  # an agentic method (issue 13): its online and deployment numbers
         record["agentic_steps"] = int(summary.get("agent_steps", 0))

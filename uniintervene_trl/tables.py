@@ -24,7 +24,7 @@ from .results import latest_runs
 
 __all__ = ["METHOD_ORDER", "PAPER_RETRIEVAL", "aggregate_records", "format_table1_runs", "format_seed_table",
            "settings_note", "format_recovery_tables", "recovery_target_met", "format_screening_table",
-           "run_levers", "format_lever_seeds_table", "format_variant_runs_table", "SCREENING_SEEDS", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
+           "run_levers", "format_lever_seeds_table", "format_collection_table", "format_variant_runs_table", "SCREENING_SEEDS", "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS",
            "critic_variant_metrics", "format_agentic_diagnosis", "format_agentic_table", "format_table2"]
 
 #: the row order of Table 1 (other methods follow in name order)
@@ -322,6 +322,49 @@ def format_lever_seeds_table(runs: Sequence[Mapping], method: str = "hil_serl", 
 
         out.append(f"| {task} | {lever} | {', '.join(map(str, seeds))} | {srs(base)} | {srs(new)} | {pooled(base)} | "
                    f"{pooled(new)} |")
+    return "\n".join(out)
+
+
+def format_collection_table(runs: Sequence[Mapping], method: str = "hil_serl") -> str:
+    """Sync vs async vs ray collection side by side: one row per (task, collection) of ``method``.
+
+    Each row: the workers, the seeds and their final SR, the mean SR, IR pooled over the seeds
+    (human steps over env steps), the achieved UTD (learner steps per env step), the mean
+    wall-clock, and the speed against the task's sync row (sync wall-clock / this one). A
+    record without a ``collection`` field collected in turns ("sync", the only path before it).
+
+    Examples:
+        >>> def run(seed, collection, wall):
+        ...     return {"method": "hil_serl", "task": "PickEggplant", "seed": seed, "sr": 0.9, "ir": 0.4,
+        ...             "steps": 100, "human_steps": 40, "wall_clock_s": wall, "collection": collection,
+        ...             "achieved_utd": 1.0, "config": {}, "commit": "abc"}
+        >>> print(format_collection_table([run(0, "sync", 600), run(0, "async", 400)]).splitlines()[3])
+        | PickEggplant | async | 2 | 0 | 90 | 90 | 40.0 | 1.00 | 6.7 | 1.50 | abc |
+    """
+    groups: dict[tuple[str, str], list[Mapping]] = {}
+    for r in runs:
+        if r.get("method") == method:
+            groups.setdefault((r["task"], r.get("collection", "sync")), []).append(r)
+    order = {"sync": 0, "async": 1, "ray": 2}
+    keys = sorted(groups, key=lambda k: (TASK_ORDER.index(k[0]) if k[0] in TASK_ORDER else 99, order.get(k[1], 9)))
+    out = ["| Task | collection | workers | seeds | SR per seed (%) | mean SR (%) | IR pooled (%) | achieved UTD | "
+           "wall-clock (min) | speed vs sync | commit |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for task, coll in keys:
+        rs = sorted(groups[(task, coll)], key=lambda r: r["seed"])
+        wall = float(np.mean([r["wall_clock_s"] for r in rs]))
+        sync = groups.get((task, "sync"))
+        speed = f"{np.mean([r['wall_clock_s'] for r in sync]) / wall:.2f}" if sync else "–"
+        workers = {r.get("config", {}).get("num_workers", 2 if coll != "sync" else 1) for r in rs}
+        utd = [r["achieved_utd"] for r in rs if r.get("achieved_utd") is not None]
+        ir = (sum(r["human_steps"] for r in rs) / max(sum(r["steps"] for r in rs), 1)
+              if all(r.get("human_steps") is not None for r in rs) else float(np.mean([r["ir"] for r in rs])))
+        seeds = " ".join(str(r["seed"]) for r in rs)
+        srs = " / ".join(f"{100 * r['sr']:.0f}" for r in rs)
+        utd_s = f"{np.mean(utd):.2f}" if utd else "–"
+        commits = ", ".join(sorted({str(r.get("commit")) for r in rs}))
+        out.append(f"| {task} | {coll} | {'/'.join(map(str, sorted(workers)))} | {seeds} | {srs} | "
+                   f"{100 * np.mean([r['sr'] for r in rs]):.0f} | {100 * ir:.1f} | {utd_s} | {wall / 60:.1f} | "
+                   f"{speed} | {commits} |")
     return "\n".join(out)
 
 
