@@ -391,3 +391,32 @@ def test_rlpd_settings_are_validated():
         SACConfig(num_qvalue_nets=10, num_min_qs=2, impl="torchrl", **SACLOSS_SETTINGS)
     learner, *_ = _learner(num_qvalue_nets=2, num_min_qs=2)   # all members: no subset drawn
     assert learner._subset() is None
+
+
+def test_bc_term_adds_the_mode_regression_on_human_transitions_only():
+    """bc_weight: actor loss + w * mean over human-tagged rows of ||tanh(loc) - a||^2; other rows do not count."""
+    learner, actor, critic = _learner(bc_weight=2.5, alpha_init=0.5)
+    plain, *_ = _learner(alpha_init=0.5)
+    batch = _batch(32, seed=7)
+    tag = torch.zeros(32, 1, dtype=torch.long)
+    tag[:10] = 2  # human (demos, takeovers)
+    tag[10:15] = 1  # agentic: not imitated
+    batch["intervener"] = tag
+    t = learner._tensors(batch)
+    noise_next, noise = torch.randn(32, 7), torch.randn(32, 7)
+    mask = learner._bc_mask(batch)
+    assert mask.tolist() == [1.0] * 10 + [0.0] * 22
+    with_bc = learner.fused.losses(*t, noise_next, noise, None, mask)[1]
+    without = plain.fused.losses(*t, noise_next, noise)[1]  # same seed: same networks
+    loc, _ = actor.module[0].module(t[0]["observation"])
+    want = 2.5 * (torch.tanh(loc[:10]) - t[2][:10]).pow(2).sum(-1).mean()
+    _close(with_bc - without, want, msg="bc term")
+    assert plain._bc_mask(batch) is None  # bc_weight 0: no term, no tag needed
+    with pytest.raises(KeyError, match="intervener"):
+        learner._bc_mask(_batch(8))
+    with pytest.raises(ValueError, match="bc_weight"):
+        SACConfig(bc_weight=-1.0)
+    with pytest.raises(ValueError, match="bc_weight needs impl='fused'"):
+        SACConfig(bc_weight=1.0, impl="torchrl", **SACLOSS_SETTINGS)
+    metrics = learner.update(lambda n: batch[:n])
+    assert math.isfinite(metrics["loss_actor"])

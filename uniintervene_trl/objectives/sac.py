@@ -35,6 +35,7 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.objectives import SACLoss, SoftUpdate
 
+from .._keys import INTERVENER_KEY, Intervener
 from ..modules.encoders import random_shift
 from .sac_fused import FusedSAC, compile_loss
 
@@ -73,6 +74,10 @@ class SACConfig:
             SACLoss uses the min: ``"min"``. The critic target always uses the min over the
             ensemble, as both do (HIL-SERL ``target_next_qs.min(axis=0)``, ``sac.py`` l.176,
             after an optional random ``critic_subsample_size`` subset, ``None`` in HIL-SERL).
+        bc_weight: weight of a behaviour-cloning term of the actor loss on the batch's
+            human-tagged transitions (``intervener == 2``: demos and takeovers), the policy's
+            mode regressed on the human's action (:meth:`FusedSAC.losses`, TD3+BC); 0: plain
+            SAC (HIL-SERL). The fused learner only.
         n_step: return horizon of the stored transitions (see
             :func:`~uniintervene_trl.data.nstep_transitions`). The learner bootstraps with
             ``gamma ** steps_to_next_obs`` when batches carry ``"steps_to_next_obs"`` (else
@@ -103,6 +108,7 @@ class SACConfig:
     target_entropy: float | None = None
     backup_entropy: bool = False
     actor_q_reduction: Literal["mean", "min"] = "mean"
+    bc_weight: float = 0.0
     n_step: int = 1
     impl: Literal["fused", "torchrl"] = "fused"
     compile: bool = True
@@ -135,6 +141,10 @@ class SACConfig:
             raise ValueError("impl='torchrl' runs TorchRL's SACLoss, which backs up the entropy and takes the "
                              "ensemble min in the actor loss: set backup_entropy=True and "
                              "actor_q_reduction='min', or use impl='fused'")
+        if self.bc_weight < 0:
+            raise ValueError(f"bc_weight must be >= 0, got {self.bc_weight}")
+        if self.impl == "torchrl" and self.bc_weight:
+            raise ValueError("impl='torchrl' (SACLoss) has no behaviour-cloning term: bc_weight needs impl='fused'")
         if self.impl == "torchrl" and self.num_min_qs not in (None, self.num_qvalue_nets):
             raise ValueError("impl='torchrl' (SACLoss) takes the min over the whole target ensemble: num_min_qs "
                              "needs impl='fused'")
@@ -237,7 +247,7 @@ class SACLearner(nn.Module):
         else:
             self.fused = FusedSAC(actor, critic, num_qvalue_nets=cfg.num_qvalue_nets, alpha_init=cfg.alpha_init,
                                   target_entropy=target_entropy, backup_entropy=cfg.backup_entropy,
-                                  actor_q_reduction=cfg.actor_q_reduction)
+                                  actor_q_reduction=cfg.actor_q_reduction, bc_weight=cfg.bc_weight)
             self.to(self.device)
             self.optim_actor = _adam(list(self.actor.parameters()), cfg.lr, True)
             self.optim_critic = _adam(self.fused.critic_parameters(), cfg.lr, True)
@@ -339,6 +349,17 @@ class SACLearner(nn.Module):
             self.config.gamma ** steps.to(dev, non_blocking=True).reshape(reward.shape).to(reward.dtype)
         return obs, next_obs, action, reward, not_terminated, discount
 
+    def _bc_mask(self, batch: TensorDictBase) -> torch.Tensor | None:
+        """``[B]`` floats, 1 where the human acted (demos, takeovers); ``None`` without a BC term."""
+        if not self.config.bc_weight:
+            return None
+        tag = batch.get(INTERVENER_KEY, None)
+        if tag is None:
+            raise KeyError(f"bc_weight={self.config.bc_weight} but the batch has no {INTERVENER_KEY!r} tag: "
+                           "the BC term imitates the human-tagged transitions")
+        tag = tag.to(self.device, non_blocking=True)
+        return (tag.reshape(tag.shape[0], -1)[:, 0] == Intervener.HUMAN).float()
+
     def _noise(self, action: torch.Tensor) -> torch.Tensor:
         return torch.randn(action.shape, device=action.device, dtype=action.dtype)
 
@@ -360,7 +381,7 @@ class SACLearner(nn.Module):
             self._steps(batch)
             return dict(self.loss(batch.to(self.device)).items())
         t = self._tensors(batch)
-        out = self.fused.losses(*t, self._noise(t[2]), self._noise(t[2]), self._subset())
+        out = self.fused.losses(*t, self._noise(t[2]), self._noise(t[2]), self._subset(), self._bc_mask(batch))
         return dict(zip(("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy"), out))
 
     def _forward_backward(self, which: str, *args) -> tuple | torch.Tensor:
@@ -432,7 +453,8 @@ class SACLearner(nn.Module):
             metrics = {k: v.detach() for k, v in out.items()}
         else:
             t = self._tensors(batch)
-            out = self._forward_backward("full", *t, self._noise(t[2]), self._noise(t[2]), self._subset())
+            out = self._forward_backward("full", *t, self._noise(t[2]), self._noise(t[2]), self._subset(),
+                                         self._bc_mask(batch))
             metrics = dict(zip(("loss_qvalue", "loss_actor", "loss_alpha", "alpha", "entropy"), out))
         self._clip(self.optim_critic, self.optim_actor)
         for opt in optims:

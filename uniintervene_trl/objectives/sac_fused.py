@@ -242,6 +242,8 @@ class FusedSAC(nn.Module):
         backup_entropy: subtract ``alpha * log_prob`` of the next action in the critic target.
         actor_q_reduction: how the actor reduces the ensemble's Q (``"min"``: SACLoss,
             ``"mean"``: HIL-SERL).
+        bc_weight: weight of the behaviour-cloning term of the actor loss (:meth:`losses`,
+            ``bc_mask``); 0: none.
 
     Examples:
         >>> from torchrl.data import Bounded
@@ -265,6 +267,7 @@ class FusedSAC(nn.Module):
         target_entropy: float = 0.0,
         backup_entropy: bool = False,
         actor_q_reduction: Literal["mean", "min"] = "mean",
+        bc_weight: float = 0.0,
     ):
         super().__init__()
         net, self.actor_keys, low, high = actor_parts(actor)
@@ -288,6 +291,9 @@ class FusedSAC(nn.Module):
         if actor_q_reduction not in ("mean", "min"):
             raise ValueError(f"actor_q_reduction must be 'mean' or 'min', got {actor_q_reduction!r}")
         self.actor_q_reduction = actor_q_reduction
+        if bc_weight < 0:
+            raise ValueError(f"bc_weight must be >= 0, got {bc_weight}")
+        self.bc_weight = float(bc_weight)
 
     # ------------------------------------------------------------------ pieces
     def critic_state(self, target: bool = False) -> dict[str, torch.Tensor]:
@@ -375,6 +381,7 @@ class FusedSAC(nn.Module):
         noise_next: torch.Tensor,
         noise: torch.Tensor,
         subset: torch.Tensor | None = None,
+        bc_mask: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Critic, actor and temperature losses of one batch (differentiable), plus alpha and entropy.
 
@@ -388,6 +395,12 @@ class FusedSAC(nn.Module):
             noise_next: standard-normal noise for the next action ``[B, A]``.
             noise: standard-normal noise for the actor's action ``[B, A]``.
             subset: the target members whose min backs up (:meth:`target`; ``None``: all).
+            bc_mask: ``[B]`` floats, 1 for the transitions whose action the actor also imitates
+                (the human's: demos and takeovers). With ``bc_weight > 0`` the actor loss adds
+                ``bc_weight * sum_b m_b ||mode(pi(s_b)) - a_b||^2 / max(sum_b m_b, 1)``, the
+                policy's mode ``tanh(loc)`` regressed on the human's action (TD3+BC, Fujimoto &
+                Gu 2021, without its Q normalization; ConRFT adds such a term to its actor).
+                ``None``: no term.
 
         Returns:
             ``(loss_qvalue, loss_actor, loss_alpha, alpha, entropy)``; the three losses have
@@ -398,10 +411,15 @@ class FusedSAC(nn.Module):
         y = self.target(next_obs, reward, not_terminated, discount, noise_next, alpha, subset)
         state = self.critic_state()
         loss_q = (self.q(state, obs, action) - y).pow(2).sum(0).mean()
-        a_pi, log_prob = self.policy(obs, noise)
+        loc, scale = self.actor_net(*(obs[k] for k in self.actor_keys))
+        a_pi, log_prob = tanh_normal_rsample(loc, scale, noise, self.low, self.high)
         q_pi = self.q({k: v.detach() for k, v in state.items()}, obs, a_pi)
         q_pi = q_pi.min(0)[0] if self.actor_q_reduction == "min" else q_pi.mean(0)
         loss_actor = (alpha * log_prob - q_pi).mean()
+        if bc_mask is not None and self.bc_weight > 0:
+            mode = tanh_normal_rsample(loc, scale, torch.zeros_like(noise), self.low, self.high)[0]
+            bc = ((mode - action).pow(2).sum(-1) * bc_mask).sum() / bc_mask.sum().clamp_min(1.0)
+            loss_actor = loss_actor + self.bc_weight * bc
         log_prob = log_prob.detach()
         loss_alpha = (-self.log_alpha * (log_prob + self.target_entropy)).mean()
         return loss_q, loss_actor, loss_alpha, alpha, -log_prob.mean()
