@@ -1,0 +1,239 @@
+"""Agentic tables: UniIntervene / FA-RL / ablations beside HIL-SERL, Table 2, the diagnosis, variant runs."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from ..metrics.protocol import METHOD_NAMES, TASK_ORDER
+from ..results import latest_runs
+from .hil_serl import run_levers
+from .protocol import METHOD_ORDER, _group, _ordered, aggregate_records
+from .recovery import _f
+
+__all__ = ["PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS", "format_agentic_table", "format_table2", "format_agentic_diagnosis", "format_variant_runs_table", "critic_variant_metrics"]
+
+
+def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mapping], baseline: str = "hil_serl") -> str:
+    """Agentic runs of a variant (another recovery artifact, an operator variant) beside the protocol's rows.
+
+    One row per variant run (its non-default settings in words, :func:`run_levers`), then the
+    latest protocol record of the same method, task and seed from ``runs`` and of the baseline
+    (HIL-SERL) on that seed: SR, IR, IR / IR(baseline, same seed), triggers per episode and the
+    online recovery rate. The variants are kept in their own results file so they never replace
+    the protocol's rows.
+
+    Examples:
+        >>> base = {"method": "hil_serl", "task": "PickEggplant", "seed": 0, "sr": 0.9, "ir": 0.4, "config": {}}
+        >>> var = {"method": "uniintervene", "task": "PickEggplant", "seed": 0, "sr": 0.8, "ir": 0.3,
+        ...        "config": {"operator": {"pause_during_agentic": True}}, "recovery_rate": 0.5,
+        ...        "triggers_per_episode": 1.0, "commit": "abc"}
+        >>> print("\\n".join(format_variant_runs_table([var], [base]).splitlines()[2:]))
+        | PickEggplant | 0 | HIL-SERL: protocol | 90 | 40.0 | 1.00 | -- | -- | -- |
+        | PickEggplant | 0 | HIL-SERL + UniIntervene: operator.pause_during_agentic True | 80 | 30.0 | 0.75 | 1.00 | 0.50 | abc |
+    """
+    latest = {(r["method"], r["task"], r["seed"]): r for r in latest_runs(runs)}
+    out = ["| Task | seed | run | SR (%) | IR (%) | IR / IR(HIL-SERL, same seed) | triggers / episode | "
+           "online recovery rate | commit |", "|---|---|---|---|---|---|---|---|---|"]
+
+    def row(r: Mapping, label: str, base: Mapping | None) -> str:
+        ratio = r["ir"] / base["ir"] if base and base.get("ir") and r.get("ir") is not None else None
+        trig, rec = r.get("triggers_per_episode"), r.get("recovery_rate")
+        return "| " + " | ".join([
+            r["task"], str(r["seed"]), label, _pct(r.get("sr")), _pct(r.get("ir"), ".1f"),
+            "--" if ratio is None else f"{ratio:.2f}", "--" if trig is None else f"{trig:.2f}",
+            "--" if rec is None else f"{rec:.2f}", str(r.get("commit") or "--")]) + " |"
+
+    def order(r: Mapping) -> tuple:
+        return TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99, r["seed"], r["method"]
+
+    shown: set = set()
+    for v in sorted(variants, key=order):
+        base = latest.get((baseline, v["task"], v["seed"]))
+        for ref in (base, latest.get((v["method"], v["task"], v["seed"]))):
+            if ref is not None and (ref["method"], ref["task"], ref["seed"]) not in shown:
+                shown.add((ref["method"], ref["task"], ref["seed"]))
+                out.append(row(ref, f"{METHOD_NAMES.get(ref['method'], ref['method'])}: protocol", base))
+        out.append(row(v, f"{METHOD_NAMES.get(v['method'], v['method'])}: {run_levers(v)}", base))
+    return "\n".join(out)
+
+
+#: Table 2 of the paper, online columns (two-task means, PickEggplant + RAMInsertion): variant -> (SR %, IR %)
+PAPER_TABLE2_ONLINE: dict[str, tuple[float, float]] = {
+    "future": (90, 15.8), "value": (85, 18.7), "tvr": (85, 16.9), "memory_goal": (85, 16.1), "full": (95, 11.1)}
+#: Table 2 rows: (label, method, critic variant whose offline Q-loss / F1 the row shows)
+TABLE2_ROWS: tuple[tuple[str, str, str, str], ...] = (
+    ("w/o Future", "uniintervene_no_future", "future", "future"),
+    ("w/o Value", "uniintervene_no_value", "value", "value"),
+    ("w/o TVR", "uniintervene_no_tvr", "tvr", "tvr"),
+    ("w/o Memory Goal", "uniintervene_no_memory_goal", "full", "memory_goal"),
+    ("Full", "uniintervene", "full", "full"),
+)
+#: the Table 2 tasks
+TABLE2_TASKS = ("PickEggplant", "RAMInsertion")
+
+
+def _pct(x, fmt: str = ".0f") -> str:
+    return "--" if x is None else format(100 * x, fmt)
+
+
+def format_agentic_table(runs: Sequence[Mapping], baseline: str = "hil_serl") -> str:
+    """Markdown table of the agentic runs per task beside the baseline: SR alone / with the module, IR, its ratio.
+
+    Columns: seeds, SR of the policy alone, SR with the agentic module on (deployment), IR
+    (pooled over seeds), IR / IR(baseline) of the same task, share of steps the recovery ran,
+    triggers (chunks) per training episode, and the online recovery rate (chunks after which
+    no human took over within 20 steps).
+
+    Examples:
+        >>> runs = [{"method": "hil_serl", "task": "PickEggplant", "seed": 0, "sr": 1.0, "ir": 0.4, "steps": 100},
+        ...         {"method": "uniintervene", "task": "PickEggplant", "seed": 0, "sr": 1.0, "ir": 0.2, "steps": 100,
+        ...          "sr_agentic": 0.9, "agentic_steps": 10, "agentic_chunks": 2, "recovery_rate": 0.5,
+        ...          "triggers_per_episode": 1.0}]
+        >>> format_agentic_table(runs).splitlines()[3]
+        '| PickEggplant | HIL-SERL + UniIntervene | 1* | 100 | 90 | 20.0 | 0.50 | 10.0 | 1.00 | 0.50 |'
+    """
+    grouped = _group(runs)
+    methods = [m for m in _ordered(grouped, METHOD_ORDER) if m != "bc"]
+    head = ("| Task | method | seeds | SR (%) | SR with module (%) | IR (%) | IR / IR(HIL-SERL) | agentic steps (%) "
+            "| triggers / episode | online recovery rate |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for task in _ordered({t for m in grouped.values() for t in m}, TASK_ORDER):
+        base = aggregate_records(grouped.get(baseline, {}).get(task, []))
+        for m in methods:
+            rs = grouped.get(m, {}).get(task, [])
+            if not rs:
+                continue
+            agg = aggregate_records(rs)
+            ratio = agg["ir"] / base["ir"] if base.get("ir") and agg.get("ir") is not None else None
+            steps = float(np.sum([r["steps"] for r in rs]))
+            agentic = [r for r in rs if r.get("agentic_steps") is not None]
+            chunks = sum(r.get("agentic_chunks") or 0 for r in agentic)
+            recovered = sum((r.get("recovery_rate") or 0) * (r.get("agentic_chunks") or 0) for r in agentic)
+            srs_on = [r["sr_agentic"] for r in rs if r.get("sr_agentic") is not None]
+            lines.append("| " + " | ".join([
+                task, METHOD_NAMES.get(m, m), f"{agg['seeds']}{'' if agg['seeds'] >= 3 else '*'}", _pct(agg["sr"]),
+                _pct(float(np.mean(srs_on))) if srs_on else "--", _pct(agg.get("ir"), ".1f"),
+                "--" if ratio is None else f"{ratio:.2f}",
+                _pct(sum(r["agentic_steps"] for r in agentic) / steps, ".1f") if agentic else "--",
+                f"{np.mean([r.get('triggers_per_episode') or 0 for r in agentic]):.2f}" if agentic else "--",
+                f"{recovered / chunks:.2f}" if chunks else "--",
+            ]) + " |")
+    lines += ["", "SR: 20 held-out episodes after training, the policy alone / with the agentic module on "
+                  "(\"at deployment\"); IR: human steps / all steps over the training runs (agentic steps count "
+                  "only in the denominator); * fewer than the protocol's 3 seeds."]
+    return "\n".join(lines)
+
+
+def critic_variant_metrics(intervention_root: str, tasks: Sequence[str] = TABLE2_TASKS) -> dict:
+    """Validation Q-loss and Int. F1 (chosen score, tau 0.5) of each critic variant, per task.
+
+    Reads ``<intervention_root>/<task>/metrics.json`` (``recipes/train_intervention.py
+    --ablation all``); ``recipes/make_table.py --export-critic`` writes the result to
+    ``docs/results/critic_variants.json`` so Table 2 is generated from ``docs/results/``.
+    """
+    import json
+    import os
+
+    out: dict = {}
+    for task in tasks:
+        path = os.path.join(intervention_root, task, "metrics.json")
+        if not os.path.isfile(path):
+            continue
+        with open(path) as f:
+            variants = json.load(f).get("variants", {})
+        out[task] = {name: {"q_loss": v["val"].get("q_loss"), "f1": v["val"]["scores"][v["chosen_score"]]["f1"],
+                            "score": v["chosen_score"]}
+                     for name, v in variants.items() if v.get("val")}
+    return out
+
+
+def format_table2(runs: Sequence[Mapping], critic: Mapping, tasks: Sequence[str] = TABLE2_TASKS) -> str:
+    """Markdown Table 2 (ablations): Q-loss, Int. F1, SR, IR as two-task means, ours / paper.
+
+    Q-loss and Int. F1 are the critic variant's offline validation numbers (``critic``, from
+    :func:`critic_variant_metrics`; "w/o Memory Goal" shares the full critic); SR and IR
+    come from the online runs of the row's method (SR: mean over tasks of the seed mean; IR:
+    mean over tasks of the pooled IR). The table uses the tasks of ``tasks`` that every row
+    with runs has online runs of (all of ``tasks`` when there are none: a cell then averages
+    the tasks that have it); the count of tasks and runs behind each row is its last column.
+
+    Examples:
+        >>> critic = {"PickEggplant": {"full": {"q_loss": 0.004, "f1": 0.9}}}
+        >>> runs = [{"method": "uniintervene", "task": "PickEggplant", "seed": 0, "sr": 1.0, "ir": 0.1, "steps": 10}]
+        >>> format_table2(runs, critic).splitlines()[-3]
+        '| Full | 0.0040 / 0.004 | 0.900 / 0.882 | 100 / 95 | 10.0 / 11.1 | 1 task(s), 1 run(s) |'
+    """
+    from ..metrics.critic_table import PAPER_TABLE2
+
+    grouped = _group(runs)
+    # the tasks every row with runs has online runs of (a row averaged over other tasks would not compare)
+    present = [m for _, m, _, _ in TABLE2_ROWS if grouped.get(m)]
+    common = [t for t in tasks if present and all(grouped[m].get(t) for m in present)]
+    tasks = common or list(tasks)
+    head = "| Variant | Q-loss (ours / paper) | Int. F1 (ours / paper) | SR (%) | IR (%) | behind the online cells |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for label, method, variant, paper_key in TABLE2_ROWS:
+        q = [critic[t][variant]["q_loss"] for t in tasks if variant in critic.get(t, {})
+             and critic[t][variant].get("q_loss") is not None]
+        f1 = [critic[t][variant]["f1"] for t in tasks if variant in critic.get(t, {})]
+        aggs = [aggregate_records(grouped.get(method, {}).get(t, [])) for t in tasks]
+        aggs = [a for a in aggs if a]
+        p_q, p_f1 = PAPER_TABLE2.get(variant, (None, None))
+        p_sr, p_ir = PAPER_TABLE2_ONLINE[paper_key]
+        sr = _pct(float(np.mean([a["sr"] for a in aggs]))) if aggs else "--"
+        irs = [a["ir"] for a in aggs if a.get("ir") is not None]
+        ir = _pct(float(np.mean(irs)), ".1f") if irs else "--"
+        lines.append("| " + " | ".join([
+            label,
+            f"{_f(float(np.mean(q)) if q else None, '.4f')} / {_f(p_q)}",
+            f"{_f(float(np.mean(f1)) if f1 else None)} / {_f(p_f1)}",
+            f"{sr} / {p_sr:.0f}", f"{ir} / {p_ir:.1f}",
+            f"{len(aggs)} task(s), {sum(a['seeds'] for a in aggs)} run(s)",
+        ]) + " |")
+    lines += ["", f"Tasks: {' + '.join(tasks)} (the paper's: PickEggplant + RAMInsertion); Q-loss and Int. F1: the critic variant's "
+                  "validation Eq. 4 loss and trigger F1 at tau 0.5 (offline, the same for w/o Memory Goal and Full); "
+                  "SR / IR: the online runs."]
+    return "\n".join(lines)
+
+
+def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
+    """Markdown table of ``recipes/diagnose_agentic.py``: where the human steps come from, per method and task.
+
+    Examples:
+        >>> row = {"method": "uniintervene", "task": "PickEggplant", "seeds": 1, "steps": 100, "human_steps": 40,
+        ...        "takeovers": 4, "after_recovery": 3, "without_recovery": 1, "human_after_recovery": 30,
+        ...        "agentic_runs": 5, "aborted": 2, "followed": 1, "held": 2, "unneeded": 1}
+        >>> format_agentic_diagnosis([row]).splitlines()[2]
+        '| PickEggplant | HIL-SERL + UniIntervene | 1 | 40.0 | 4 | 3 (75%) | 1 | 5 | 2 | 1 | 2 | 1 | -- | -- | -- |'
+
+    A row's ``variant`` (``diagnose_agentic.py --variant``) follows its method's name; the trigger
+    delay columns (issue 21 item 4) show ``--`` for rows diagnosed before they existed.
+    """
+    head = ("| Task | method | seeds | IR (%) | takeovers | after an agentic run | with none before | agentic runs "
+            "| aborted by the human | takeover within 20 steps | held | began while progress rose "
+            "| memory top-1 held / followed | trigger delay (median steps) | stalls a takeover ended first |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    order = {m: i for i, m in enumerate(METHOD_ORDER)}
+    for r in sorted(rows, key=lambda r: (TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99,
+                                         order.get(r["method"], 99), r["method"], r.get("variant", ""))):
+        t = max(r["takeovers"], 1)
+        sim = (f"{_f(r.get('similarity_held'))} / {_f(r.get('similarity_followed'))}"
+               if r.get("similarity_runs") else "--")
+        delay = r.get("trigger_delay_median")
+        stalls = r.get("stalls_triggered")
+        name = METHOD_NAMES.get(r["method"], r["method"]) + (f" ({r['variant']})" if r.get("variant") else "")
+        lines.append("| " + " | ".join([
+            r["task"], name, str(r["seeds"]),
+            f"{100 * r['human_steps'] / max(r['steps'], 1):.1f}", str(r["takeovers"]),
+            f"{r['after_recovery']} ({100 * r['after_recovery'] / t:.0f}%)", str(r["without_recovery"]),
+            str(r["agentic_runs"]), str(r["aborted"]), str(r["followed"]), str(r["held"]), str(r["unneeded"]), sim,
+            "--" if delay is None else f"{delay:.0f}",
+            "--" if stalls is None else f"{r['stalls_missed']} of {stalls + r['stalls_missed']}",
+        ]) + " |")
+    lines += ["", "Counts over the training episodes of every seed. A takeover is a run of human steps; \"after an "
+                  "agentic run\": one ended within 20 steps before it. An agentic run is a stretch of consecutive "
+                  "recovery steps (back-to-back chunks form one); \"began while progress rose\": the privileged "
+                  "progress rose >= 0.04 over the 8 steps before it."]
+    return "\n".join(lines)

@@ -1,0 +1,154 @@
+"""HIL-SERL experiment tables: the lever screening on the failing seeds, levers on more seeds, collection paths."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from ..metrics.protocol import TASK_ORDER
+
+__all__ = ["SCREENING_SEEDS", "run_levers", "format_screening_table", "format_lever_seeds_table", "format_collection_table"]
+
+#: issue 22's screening seeds: the seed of each task that failed at the defaults
+SCREENING_SEEDS = {"PickEggplant": 2, "TubeInsertion": 0, "RAMInsertion": 1, "WipeWhiteboard": 0, "FoldTowel": 0}
+#: config keys of a run record that are bookkeeping, not levers
+_NOT_LEVERS = ("demo_path", "eval_every", "checkpoint_every", "progress_bar")
+
+
+def run_levers(record: Mapping) -> str:
+    """The non-default settings of a run record in words (``"defaults"`` when there are none).
+
+    Examples:
+        >>> run_levers({"config": {"demo_path": "d", "utd": 2.0, "sac": {"num_qvalue_nets": 10, "num_min_qs": 2}}})
+        'utd 2.0, sac.num_qvalue_nets 10, sac.num_min_qs 2'
+        >>> run_levers({"config": {"eval_every": 10000}})
+        'defaults'
+    """
+    parts = []
+    for k, v in (record.get("config") or {}).items():
+        if k in _NOT_LEVERS:
+            continue
+        if isinstance(v, Mapping):
+            parts += [f"{k}.{kk} {vv}" for kk, vv in v.items()]
+        else:
+            parts.append(f"{k} {v}")
+    return ", ".join(parts) or "defaults"
+
+
+def format_screening_table(runs: Sequence[Mapping], method: str = "hil_serl",
+                           seeds: Mapping[str, int] = SCREENING_SEEDS) -> str:
+    """The lever screening on the failing seeds: one row per run of ``method`` on a task's screening seed.
+
+    Each row: the levers (:func:`run_levers`), evaluation SR at each evaluation, final SR, IR and its
+    thirds, wall-clock and commit; the rows at the defaults are the baseline of their task.
+
+    Examples:
+        >>> runs = [{"method": "hil_serl", "task": "PickEggplant", "seed": 2, "sr": 0.1, "ir": 0.4,
+        ...          "ir_thirds": [0.5, 0.4, 0.3], "wall_clock_s": 900, "commit": "abc", "config": {},
+        ...          "evals": [{"env_step": 10000, "sr": 0.0}]}]
+        >>> format_screening_table(runs).splitlines()[2]
+        '| PickEggplant | 2 | defaults | 0 | 10 | 40.0 | 50 / 40 / 30 | 15 | abc |'
+    """
+    rows = [r for r in runs if r.get("method") == method and seeds.get(r.get("task")) == r.get("seed")]
+    rows.sort(key=lambda r: (TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99,
+                             run_levers(r) != "defaults", str(r.get("date", ""))))
+    out = ["| Task | seed | levers | eval SR by 10k steps (%) | final SR (%) | IR (%) | IR thirds (%) | "
+           "wall-clock (min) | commit |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        evals = " / ".join(f"{100 * e['sr']:.0f}" for e in r.get("evals", [])) or "–"
+        thirds = " / ".join(f"{100 * x:.0f}" for x in r.get("ir_thirds", [])) or "–"
+        out.append(f"| {r['task']} | {r['seed']} | {run_levers(r)} | {evals} | {100 * r['sr']:.0f} | "
+                   f"{100 * r['ir']:.1f} | {thirds} | {r.get('wall_clock_s', 0) / 60:.0f} | {r.get('commit', '–')} |")
+    return "\n".join(out)
+
+
+def format_lever_seeds_table(runs: Sequence[Mapping], method: str = "hil_serl", min_seeds: int = 2) -> str:
+    """A lever against the defaults on the same seeds: per task, SR per seed and mean, IR pooled.
+
+    Rows are the (task, lever) pairs run on at least ``min_seeds`` seeds; the defaults are the
+    latest default record of each of those seeds. IR is pooled over the seeds (human steps over
+    env steps), as Table 1 pools it.
+
+    Examples:
+        >>> def run(seed, sr, levers):
+        ...     return {"method": "hil_serl", "task": "PickEggplant", "seed": seed, "sr": sr, "steps": 100,
+        ...             "human_steps": 40, "ir": 0.4, "config": levers, "date": str(seed)}
+        >>> runs = [run(0, 0.5, {}), run(1, 0.1, {}), run(0, 0.9, {"utd": 2.0}), run(1, 0.7, {"utd": 2.0})]
+        >>> format_lever_seeds_table(runs).splitlines()[2]
+        '| PickEggplant | utd 2.0 | 0, 1 | 50 / 10 (30) | 90 / 70 (80) | 40.0 | 40.0 |'
+    """
+    mine = [r for r in runs if r.get("method") == method]
+    defaults: dict[tuple, Mapping] = {}
+    levers: dict[tuple, dict[int, Mapping]] = {}
+    for r in sorted(mine, key=lambda r: str(r.get("date", ""))):  # the latest record wins
+        lever = run_levers(r)
+        if lever == "defaults":
+            defaults[(r["task"], r["seed"])] = r
+        else:
+            levers.setdefault((r["task"], lever), {})[r["seed"]] = r
+
+    def pooled(rs) -> str:
+        steps = sum(r.get("steps") or 0 for r in rs)
+        human = sum(r.get("human_steps") or 0 for r in rs)
+        return f"{100 * human / steps:.1f}" if steps else "–"
+
+    out = ["| Task | lever | seeds | defaults SR (%), mean | lever SR (%), mean | defaults IR (%) | lever IR (%) |",
+           "|---|---|---|---|---|---|---|"]
+    keys = sorted(levers, key=lambda k: (TASK_ORDER.index(k[0]) if k[0] in TASK_ORDER else 99, k[1]))
+    for task, lever in keys:
+        seeds = sorted(s for s in levers[(task, lever)] if (task, s) in defaults)
+        if len(seeds) < min_seeds:
+            continue
+        base = [defaults[(task, s)] for s in seeds]
+        new = [levers[(task, lever)][s] for s in seeds]
+
+        def srs(rs) -> str:
+            return " / ".join(f"{100 * r['sr']:.0f}" for r in rs) + f" ({100 * float(np.mean([r['sr'] for r in rs])):.0f})"
+
+        out.append(f"| {task} | {lever} | {', '.join(map(str, seeds))} | {srs(base)} | {srs(new)} | {pooled(base)} | "
+                   f"{pooled(new)} |")
+    return "\n".join(out)
+
+
+def format_collection_table(runs: Sequence[Mapping], method: str = "hil_serl") -> str:
+    """Sync vs async vs ray collection side by side: one row per (task, collection) of ``method``.
+
+    Each row: the workers, the seeds and their final SR, the mean SR, IR pooled over the seeds
+    (human steps over env steps), the achieved UTD (learner steps per env step), the mean
+    wall-clock, and the speed against the task's sync row (sync wall-clock / this one). A
+    record without a ``collection`` field collected in turns ("sync", the only path before it).
+
+    Examples:
+        >>> def run(seed, collection, wall):
+        ...     return {"method": "hil_serl", "task": "PickEggplant", "seed": seed, "sr": 0.9, "ir": 0.4,
+        ...             "steps": 100, "human_steps": 40, "wall_clock_s": wall, "collection": collection,
+        ...             "achieved_utd": 1.0, "config": {}, "commit": "abc"}
+        >>> print(format_collection_table([run(0, "sync", 600), run(0, "async", 400)]).splitlines()[3])
+        | PickEggplant | async | 2 | 0 | 90 | 90 | 40.0 | 1.00 | 6.7 | 1.50 | abc |
+    """
+    groups: dict[tuple[str, str], list[Mapping]] = {}
+    for r in runs:
+        if r.get("method") == method:
+            groups.setdefault((r["task"], r.get("collection", "sync")), []).append(r)
+    order = {"sync": 0, "async": 1, "ray": 2}
+    keys = sorted(groups, key=lambda k: (TASK_ORDER.index(k[0]) if k[0] in TASK_ORDER else 99, order.get(k[1], 9)))
+    out = ["| Task | collection | workers | seeds | SR per seed (%) | mean SR (%) | IR pooled (%) | achieved UTD | "
+           "wall-clock (min) | speed vs sync | commit |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for task, coll in keys:
+        rs = sorted(groups[(task, coll)], key=lambda r: r["seed"])
+        wall = float(np.mean([r["wall_clock_s"] for r in rs]))
+        sync = groups.get((task, "sync"))
+        speed = f"{np.mean([r['wall_clock_s'] for r in sync]) / wall:.2f}" if sync else "–"
+        workers = {r.get("config", {}).get("num_workers", 2 if coll != "sync" else 1) for r in rs}
+        utd = [r["achieved_utd"] for r in rs if r.get("achieved_utd") is not None]
+        ir = (sum(r["human_steps"] for r in rs) / max(sum(r["steps"] for r in rs), 1)
+              if all(r.get("human_steps") is not None for r in rs) else float(np.mean([r["ir"] for r in rs])))
+        seeds = " ".join(str(r["seed"]) for r in rs)
+        srs = " / ".join(f"{100 * r['sr']:.0f}" for r in rs)
+        utd_s = f"{np.mean(utd):.2f}" if utd else "–"
+        commits = ", ".join(sorted({str(r.get("commit")) for r in rs}))
+        out.append(f"| {task} | {coll} | {'/'.join(map(str, sorted(workers)))} | {seeds} | {srs} | "
+                   f"{100 * np.mean([r['sr'] for r in rs]):.0f} | {100 * ir:.1f} | {utd_s} | {wall / 60:.1f} | "
+                   f"{speed} | {commits} |")
+    return "\n".join(out)
