@@ -80,13 +80,36 @@ def run_episode(
                         interventions, p.tolist())
 
 
-def run_expert(task: str, seeds, *, obs_mode: str = "state", **env_kwargs) -> list[EpisodeStats]:
-    """Run the task's scripted expert on each seed (Gymnasium id registered by ur7e_envs)."""
+def run_expert(task: str, seeds, *, obs_mode: str = "state", action_noise: float = 0.0,
+               **env_kwargs) -> list[EpisodeStats]:
+    """Run the task's scripted expert on each seed (Gymnasium id registered by ur7e_envs).
+
+    Args:
+        task: the task name.
+        seeds: reset seeds, one episode each.
+        obs_mode: observation mode.
+        action_noise: standard deviation of Gaussian noise added to every expert action (the
+            result clipped to the action bounds; the env's pose limits still apply), drawn from
+            a generator seeded with the episode's seed: how much slack the task's success
+            leaves a policy that is close to the expert but not exact. 0: the expert itself.
+        **env_kwargs: passed to :func:`ur7e_envs.make`.
+    """
     import ur7e_envs
 
+    if action_noise < 0:
+        raise ValueError(f"action_noise must be >= 0, got {action_noise}")
     env = ur7e_envs.make(task, obs_mode=obs_mode, **env_kwargs)
+    low, high = env.action_space.low, env.action_space.high
+
+    def noisy(rng):
+        def policy(obs):
+            a = env.unwrapped.expert_action()
+            return np.clip(a + rng.normal(0.0, action_noise, size=a.shape), low, high).astype(a.dtype)
+        return policy
+
     try:
-        return [run_episode(env, int(s)) for s in seeds]
+        return [run_episode(env, int(s), noisy(np.random.default_rng(int(s))) if action_noise else None)
+                for s in seeds]
     finally:
         env.close()
 

@@ -267,3 +267,15 @@ def test_eraser_against_the_board_is_dragged_off_and_regrasped(release_env):
     mujoco.mj_forward(u.model, u.data)
     info = _step_until(env, u.expert_action, lambda i: i["success"], limit=u.horizon - 1)
     assert info["success"] and info["eraser_held"]
+
+
+def test_a_noisy_expert_is_reproducible_and_still_wipes():
+    """run_expert(action_noise=): seeded per episode, differs from the expert, success still reachable."""
+    from ur7e_envs.evaluation import run_expert
+
+    clean = run_expert("WipeWhiteboard", [0])[0]
+    noisy = run_expert("WipeWhiteboard", [0], action_noise=0.3)
+    assert noisy[0].progress == run_expert("WipeWhiteboard", [0], action_noise=0.3)[0].progress
+    assert noisy[0].progress != clean.progress and noisy[0].success
+    with pytest.raises(ValueError, match="action_noise"):
+        run_expert("WipeWhiteboard", [0], action_noise=-0.1)
