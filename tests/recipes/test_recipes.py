@@ -359,3 +359,29 @@ def test_upgrade_episodes_refuses_a_current_layout_log(workdir):
                           "up/Reach", "up/new"], cwd=workdir, env=env, capture_output=True, text=True)
     assert out.returncode != 0 and "not a unit quaternion" in out.stderr
     assert not os.path.exists(os.path.join(workdir, "up", "new"))
+
+
+def test_make_table_fills_the_collection_and_expert_noise_sections_and_refuses_a_bad_file(tmp_path):
+    runs = [{"method": "hil_serl", "task": "PickEggplant", "seed": 0, "steps": 100, "sr": sr, "ir": 0.4,
+             "ir_thirds": None, "training_success": None, "wall_clock_s": wall, "config": config, "commit": "abc",
+             "human_steps": 40, **extra}
+            for sr, wall, config, extra in ((0.9, 600.0, {}, {}),
+                                            (0.8, 400.0, {"collection": "async"}, {"collection": "async"}))]
+    (tmp_path / "collection.json").write_text(json.dumps(runs))
+    noise = {"RAMInsertion@noise=0": {"episodes": 20, "success_rate": 1.0, "mean_steps": 12.0, "action_noise": 0.0},
+             "RAMInsertion@noise=0.3": {"episodes": 20, "success_rate": 0.35, "mean_steps": 38.0, "action_noise": 0.3}}
+    (tmp_path / "noise.json").write_text(json.dumps(noise))
+    doc = tmp_path / "doc.md"
+    doc.write_text("a\n<!-- collection:begin -->\nOLD\n<!-- collection:end -->\n"
+                   "<!-- expert_noise:begin -->\nOLD\n<!-- expert_noise:end -->\n")
+    _run("make_table.py", "--results", str(tmp_path / "collection.json"), "--collection", str(doc),
+         "--collection-results", str(tmp_path / "collection.json"), "--expert-noise", str(doc),
+         "--expert-noise-results", str(tmp_path / "noise.json"), cwd=str(tmp_path))
+    text = doc.read_text()
+    assert "OLD" not in text and "| PickEggplant | async | 2 | 0 | 80 | 80 | 40.0 | – | 6.7 | 1.50 | abc |" in text
+    assert "| RAMInsertion | 20 | 100 (12) | 35 (38) |" in text
+    (tmp_path / "noise.json").write_text("[not json")
+    bad = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "make_table.py"), "--results", "collection.json",
+                          "--expert-noise", str(doc), "--expert-noise-results", "noise.json"],
+                         cwd=str(tmp_path), capture_output=True, text=True)
+    assert bad.returncode != 0 and "nothing was written" in bad.stderr and doc.read_text() == text

@@ -8,7 +8,8 @@ import numpy as np
 
 from ..metrics.protocol import TASK_ORDER
 
-__all__ = ["SCREENING_SEEDS", "run_levers", "format_screening_table", "format_lever_seeds_table", "format_collection_table"]
+__all__ = ["SCREENING_SEEDS", "run_levers", "format_screening_table", "format_lever_seeds_table", "format_collection_table",
+           "format_expert_noise_table"]
 
 #: issue 22's screening seeds: the seed of each task that failed at the defaults
 SCREENING_SEEDS = {"PickEggplant": 2, "TubeInsertion": 0, "RAMInsertion": 1, "WipeWhiteboard": 0, "FoldTowel": 0}
@@ -151,4 +152,38 @@ def format_collection_table(runs: Sequence[Mapping], method: str = "hil_serl") -
         out.append(f"| {task} | {coll} | {'/'.join(map(str, sorted(workers)))} | {seeds} | {srs} | "
                    f"{100 * np.mean([r['sr'] for r in rs]):.0f} | {100 * ir:.1f} | {utd_s} | {wall / 60:.1f} | "
                    f"{speed} | {commits} |")
+    return "\n".join(out)
+
+
+def format_expert_noise_table(summaries: Mapping[str, Mapping]) -> str:
+    """The scripted expert's success under Gaussian action noise: one row per task, one column per std.
+
+    ``summaries`` is ``recipes/expert_eval.py --action-noise ... --out FILE``'s output (keys
+    ``"<task>@noise=<std>"``, values with ``success_rate``, ``mean_steps``, ``action_noise``).
+    Each cell: success rate (%) and, in brackets, the mean steps of the successful episodes.
+
+    Examples:
+        >>> s = {"RAMInsertion@noise=0": {"success_rate": 1.0, "mean_steps": 12.1, "action_noise": 0.0, "episodes": 20},
+        ...      "RAMInsertion@noise=0.3": {"success_rate": 0.35, "mean_steps": 38.1, "action_noise": 0.3, "episodes": 20}}
+        >>> print(format_expert_noise_table(s).splitlines()[2])
+        | RAMInsertion | 20 | 100 (12) | 35 (38) |
+    """
+    rows: dict[str, dict[float, Mapping]] = {}
+    for key, summary in summaries.items():
+        rows.setdefault(key.split("@")[0], {})[float(summary["action_noise"])] = summary
+    stds = sorted({std for r in rows.values() for std in r})
+    out = ["| Task | seeds | " + " | ".join(f"noise std {std:g}" for std in stds) + " |",
+           "|---|---|" + "---|" * len(stds)]
+    for task in sorted(rows, key=lambda t: TASK_ORDER.index(t) if t in TASK_ORDER else 99):
+        cells = []
+        for std in stds:
+            r = rows[task].get(std)
+            if r is None:
+                cells.append("–")
+                continue
+            steps = r.get("mean_steps")
+            steps = f" ({steps:.0f})" if steps is not None and steps == steps else ""  # NaN: no success
+            cells.append(f"{100 * r['success_rate']:.0f}{steps}")
+        episodes = {r.get("episodes") for r in rows[task].values()}
+        out.append(f"| {task} | {'/'.join(str(e) for e in sorted(episodes, key=str))} | " + " | ".join(cells) + " |")
     return "\n".join(out)
