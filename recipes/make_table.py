@@ -202,6 +202,8 @@ def variant_label(record: dict) -> str:
         parts.append(f"goal frame {c['goal_frame']}")
     if c.get("weighting", "uniform") != "uniform":
         parts.append(f"{c['weighting']} (beta {c.get('awr_beta')})")
+    if c.get("execute_steps") not in (None, 8):
+        parts.append(f"re-decoded every {c['execute_steps']} steps")
     return ", ".join(parts)
 
 

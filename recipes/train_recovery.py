@@ -199,6 +199,9 @@ def main() -> None:
                         "now (task: transfers across episodes whose objects lie elsewhere)")
     p.add_argument("--states", type=int, default=60, help="held-out failure states for the recovery rate")
     p.add_argument("--chunks", type=int, default=2)
+    p.add_argument("--execute-steps", type=int, default=None,
+                   help="steps run of each decoded chunk before the next is decoded (receding horizon); "
+                        "default: the whole chunk, open-loop (the paper)")
     p.add_argument("--min-rise", type=float, default=0.2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--results", default=DEFAULT_RECOVERY_RESULTS, help="recovery results file ('' to skip)")
@@ -307,7 +310,8 @@ def main() -> None:
     sources = {"recovery": with_goal, "no_goal": without_goal, "zero": "zero", "logged": "logged",
                "expert": "expert"}
     trials = {name: run_recovery_trials(env, states, src, chunks=args.chunks, min_rise=args.min_rise,
-                                        instruction=instruction) for name, src in sources.items()}
+                                        instruction=instruction, execute=args.execute_steps)
+              for name, src in sources.items()}
     rates = recovery_rates(trials)
     for name, r in rates.items():
         logger.info("recovery %-9s %.2f (unsafe %.2f, rise %.3f, %d states)", name, r["rate"], r["unsafe"], r["rise"],
@@ -343,7 +347,7 @@ def main() -> None:
             "goal_source": args.goal_source, "recovery_config": {k: getattr(args, k) for k in (
                 "epochs", "lr", "max_len", "vocab_size", "dropout", "goal_source", "chunks", "min_rise", "head",
                 "head_hidden", "flow_steps", "unconstrained", "states", "seed", "segments", "weighting",
-                "awr_beta", "window_stride", "goal_frame")},
+                "awr_beta", "window_stride", "goal_frame", "execute_steps")},
             "memory": os.path.normpath(args.memory), "commit": git_commit(),
         }, head=args.head)
 

@@ -75,3 +75,24 @@ def test_hold_fallback_nan_chunk_counts_invalid(reach):
     states = failure_states(env, ds, eps, steps={0: [1]})
     (trial,) = run_recovery_trials(env, states, lambda td: np.full((8, 7), np.nan))
     assert trial.invalid_chunks == 2 and not trial.recovered
+
+
+def test_receding_horizon_decodes_every_execute_steps_within_the_same_budget(reach):
+    ds, eps = reach
+    env = ur7e_envs.make("Reach")
+    states = failure_states(env, ds, eps, steps={0: [2], 1: [2]})
+    calls = []
+
+    def zeros(td):
+        calls.append(1)
+        return np.zeros((8, 7))
+
+    trials = run_recovery_trials(env, states, zeros, min_rise=10.0, execute=3)  # never recovers: the whole budget
+    assert [t.steps for t in trials] == [16, 16] and [t.chunks for t in trials] == [6, 6]  # 3+3+3+3+3+1
+    assert len(calls) == 12
+    # the logged actions replayed in slices of 2 are the same actions as whole chunks
+    whole = run_recovery_trials(env, states, "logged", min_rise=0.05)
+    sliced = run_recovery_trials(env, states, "logged", min_rise=0.05, execute=2)
+    assert [t.rise for t in sliced] == pytest.approx([t.rise for t in whole], abs=1e-9)
+    with pytest.raises(ValueError, match="execute"):
+        run_recovery_trials(env, states, "zero", execute=9)

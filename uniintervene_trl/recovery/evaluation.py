@@ -151,8 +151,8 @@ def _observation_td(obs: Mapping[str, np.ndarray], instruction: torch.Tensor | N
 
 
 def run_recovery_trials(env, states: Sequence[FailureState], source: ChunkSource | str, *, chunks: int = 2,
-                        horizon: int = 8, min_rise: float = 0.2,
-                        instruction: torch.Tensor | None = None) -> list[RecoveryTrial]:
+                        horizon: int = 8, min_rise: float = 0.2, instruction: torch.Tensor | None = None,
+                        execute: int | None = None) -> list[RecoveryTrial]:
     """Run one chunk source from every failure state.
 
     Args:
@@ -160,27 +160,33 @@ def run_recovery_trials(env, states: Sequence[FailureState], source: ChunkSource
         states: from :func:`failure_states`.
         source: a :data:`ChunkSource`, or ``"zero"`` / ``"logged"``, or ``"expert"`` (the task's
             scripted expert, closed-loop: a privileged reference, not a baseline).
-        chunks: chunks per trial (each ``horizon`` open-loop steps; a new chunk is requested
-            from the state the previous one ended in).
+        chunks: the trial's budget in chunks: ``chunks * horizon`` steps.
         horizon: ``H``.
         min_rise: the progress rise that counts as a recovery.
         instruction: the instruction embedding written into the observation TensorDict.
+        execute: steps run of each decoded chunk before the next one is decoded from the state
+            they ended in (receding horizon: Diffusion Policy's action horizon, ACT without its
+            temporal ensemble); ``None`` or ``horizon``: each chunk runs whole, open-loop (the
+            paper). The step budget is the same either way.
     """
+    execute = horizon if execute is None else int(execute)
+    if not 1 <= execute <= horizon:
+        raise ValueError(f"execute must be in [1, horizon={horizon}], got {execute}")
     base = env.unwrapped
+    budget = chunks * horizon
     trials = []
     for st in states:
         base.set_state(st.snapshot)
         obs = base.last_observation()
         p0, best, unsafe, steps, invalid = st.progress, st.progress, False, 0, 0
-        success = False
-        done_chunks = 0
-        for c in range(chunks):
+        success, done_chunks, truncated = False, 0, False
+        while steps < budget and not (unsafe or success or best - p0 >= min_rise or truncated):
             if source == "expert":
                 chunk = None
             elif source == "zero":
                 chunk = np.zeros((horizon, 7))
             elif source == "logged":
-                chunk = st.logged_actions[c * horizon:(c + 1) * horizon]
+                chunk = st.logged_actions[steps:steps + horizon]
                 if chunk.shape[0] < horizon:
                     chunk = np.concatenate([chunk, np.zeros((horizon - chunk.shape[0], 7))], 0)
             else:
@@ -189,7 +195,7 @@ def run_recovery_trials(env, states: Sequence[FailureState], source: ChunkSource
                     invalid += 1
                     chunk = np.zeros((horizon, 7))
             done_chunks += 1
-            for k in range(horizon):
+            for k in range(min(execute, budget - steps)):
                 a = base.expert_action() if chunk is None else chunk[k]
                 obs, _, terminated, truncated, info = base.step(np.clip(a, -1.0, 1.0))
                 steps += 1
@@ -198,8 +204,6 @@ def run_recovery_trials(env, states: Sequence[FailureState], source: ChunkSource
                 success |= bool(info.get("success", False))
                 if unsafe or success or best - p0 >= min_rise or truncated:
                     break
-            if unsafe or success or best - p0 >= min_rise:
-                break
         rise = best - p0
         trials.append(RecoveryTrial((success or rise >= min_rise) and not unsafe, rise, unsafe, steps, done_chunks,
                                     invalid))
