@@ -297,12 +297,28 @@ def main() -> None:
 
     decoded = {"chunks": 0, "valid": 0}  # the chunks the trials ran, and how many decoded well-formed
 
-    def with_goal(td):
-        memory.retrieve(td)
-        td = actors["goal"](td)
-        decoded["chunks"] += int(td["recovery_chunk_valid"].numel())
-        decoded["valid"] += int(td["recovery_chunk_valid"].sum())
-        return td["recovery_chunk"].numpy()
+    class WithGoal:
+        """The goal head: the goal retrieved at a chunk window's first decode is kept for the window's
+        re-decodes (--execute-steps), as the online transform keeps one goal per trigger."""
+
+        goal = None
+
+        def reset(self):
+            self.goal = None
+
+        def __call__(self, td):
+            if self.goal is None:
+                before = set(td.keys(True, True))
+                memory.retrieve(td)
+                self.goal = td.select(*(k for k in td.keys(True, True) if k not in before))
+            else:
+                td.update(self.goal)
+            td = actors["goal"](td)
+            decoded["chunks"] += int(td["recovery_chunk_valid"].numel())
+            decoded["valid"] += int(td["recovery_chunk_valid"].sum())
+            return td["recovery_chunk"].numpy()
+
+    with_goal = WithGoal()
 
     def without_goal(td):
         return actors["no_goal"](td)["recovery_chunk"].numpy()

@@ -96,3 +96,15 @@ def test_receding_horizon_decodes_every_execute_steps_within_the_same_budget(rea
     assert [t.rise for t in sliced] == pytest.approx([t.rise for t in whole], abs=1e-9)
     with pytest.raises(ValueError, match="execute"):
         run_recovery_trials(env, states, "zero", execute=9)
+
+    class Held:  # a source with reset(): called at each 8-step window's first decode
+        resets = 0
+
+        def reset(self):
+            Held.resets += 1
+
+        def __call__(self, td):
+            return np.zeros((8, 7))
+
+    run_recovery_trials(env, states[:1], Held(), min_rise=10.0, execute=3)
+    assert Held.resets == 2  # windows [0, 8) and [8, 16): decodes at 0, 3, 6 | 9, 12, 15

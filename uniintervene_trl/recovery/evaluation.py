@@ -167,7 +167,10 @@ def run_recovery_trials(env, states: Sequence[FailureState], source: ChunkSource
         execute: steps run of each decoded chunk before the next one is decoded from the state
             they ended in (receding horizon: Diffusion Policy's action horizon, ACT without its
             temporal ensemble); ``None`` or ``horizon``: each chunk runs whole, open-loop (the
-            paper). The step budget is the same either way.
+            paper). The step budget is the same either way. A source with a ``reset()`` method
+            (e.g. one that holds its retrieved goal) has it called at the start of every
+            ``horizon``-step window, so re-decoded chunks inside a window share that state, as
+            the online transform keeps one goal per trigger.
     """
     execute = horizon if execute is None else int(execute)
     if not 1 <= execute <= horizon:
@@ -179,8 +182,12 @@ def run_recovery_trials(env, states: Sequence[FailureState], source: ChunkSource
         base.set_state(st.snapshot)
         obs = base.last_observation()
         p0, best, unsafe, steps, invalid = st.progress, st.progress, False, 0, 0
-        success, done_chunks, truncated = False, 0, False
+        success, done_chunks, truncated, window = False, 0, False, -1
         while steps < budget and not (unsafe or success or best - p0 >= min_rise or truncated):
+            if steps // horizon != window:
+                window = steps // horizon
+                if hasattr(source, "reset"):
+                    source.reset()
             if source == "expert":
                 chunk = None
             elif source == "zero":
