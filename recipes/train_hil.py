@@ -69,6 +69,8 @@ CONFIG_FLAGS: list[tuple[str, type, str, object, tuple | None, str]] = [
     ("--demo-fraction", HILConfig, "demo_fraction", float, None, "share of each batch drawn from the demo buffer"),
     ("--human-to-online", HILConfig, "human_to_online", BOOL, None,
      "human steps also go to the online buffer (not only the demo buffer)"),
+    ("--progress-shaping", HILConfig, "progress_shaping", float, None,
+     "potential-based shaping of the training reward with the privileged progress (a diagnostic; 0: sparse)"),
     ("--obs-scaling", HILConfig, "obs_scaling", str, ("none", "demos"),
      "fixed observation scaling in front of the heads (demos: their mean / std)"),
     ("--cta-ratio", SACConfig, "cta_ratio", int, None, "critic updates per actor update"),

@@ -5,7 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["EpisodeSeeding", "episode_seed"]
+__all__ = ["EpisodeSeeding", "ProgressShapedReward", "episode_seed"]
 
 
 def episode_seed(base_seed: int, episode: int) -> int:
@@ -54,3 +54,47 @@ class EpisodeSeeding(gym.Wrapper):
         info = dict(info)
         info["episode_seed"] = s
         return obs, info
+
+
+class ProgressShapedReward(gym.Wrapper):
+    """Add potential-based shaping with the task's privileged progress to the sparse reward (a diagnostic).
+
+    ``r' = r + gamma * Phi(s') - Phi(s)`` with ``Phi(s) = weight * progress(s)`` and ``Phi = 0`` at a
+    terminal state (Ng, Harada & Russell 1999): the optimal policy of the shaped task is the
+    sparse task's, while every step that raises progress is rewarded at once. Progress is
+    privileged (the operator's and the evaluation's signal, not an observation), so this is a
+    diagnostic of whether a task's sparse, long-horizon reward is what stops a learner, not the
+    paper's reward (a success classifier).
+
+    Args:
+        env: the env to wrap (its ``info["progress"]`` is read at reset and every step).
+        gamma: the learner's discount.
+        weight: the potential's scale (``Phi = weight * progress``).
+
+    Examples:
+        >>> import ur7e_envs
+        >>> env = ProgressShapedReward(ur7e_envs.make("Reach"), gamma=0.97, weight=1.0)
+        >>> _ = env.reset(seed=0)
+        >>> _, r, *_ = env.step(env.unwrapped.expert_action())
+        >>> r > 0  # the expert's first step raises progress
+        True
+    """
+
+    def __init__(self, env: gym.Env, gamma: float, weight: float = 1.0):
+        super().__init__(env)
+        if not 0 < gamma <= 1:
+            raise ValueError(f"ProgressShapedReward gamma must be in (0, 1], got {gamma}")
+        self.gamma, self.weight = float(gamma), float(weight)
+        self._phi = 0.0
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._phi = self.weight * float(info["progress"])
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        phi = 0.0 if terminated else self.weight * float(info["progress"])
+        reward = float(reward) + self.gamma * phi - self._phi
+        self._phi = phi
+        return obs, reward, terminated, truncated, info

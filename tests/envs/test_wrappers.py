@@ -32,3 +32,23 @@ def test_strided_workers_cover_the_single_env_episodes():
 def test_stride_must_be_positive():
     with pytest.raises(ValueError, match="stride"):
         EpisodeSeeding(ur7e_envs.make("Reach"), stride=0)
+
+
+def test_progress_shaping_telescopes_to_the_sparse_return_minus_the_start_potential():
+    """Potential-based shaping: sum_t gamma^t r'_t = sum_t gamma^t r_t - Phi(s_0) on a whole episode."""
+    from ur7e_envs.wrappers import ProgressShapedReward
+
+    gamma, weight = 0.9, 2.0
+    env = ProgressShapedReward(ur7e_envs.make("Reach"), gamma=gamma, weight=weight)
+    _, info = env.reset(seed=3)
+    phi0 = weight * info["progress"]
+    shaped, sparse, t, done = 0.0, 0.0, 0, False
+    while not done:
+        _, r, terminated, truncated, info = env.step(env.unwrapped.expert_action())
+        shaped += gamma**t * r
+        sparse += gamma**t * float(info["success"])
+        t += 1
+        done = terminated or truncated
+    assert terminated and shaped == pytest.approx(sparse - phi0, abs=1e-9)
+    with pytest.raises(ValueError, match="gamma"):
+        ProgressShapedReward(ur7e_envs.make("Reach"), gamma=0.0)

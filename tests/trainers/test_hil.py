@@ -309,3 +309,16 @@ def test_fixed_observation_scaling_from_demos_is_saved_with_the_actor(tmp_path, 
     torch.testing.assert_close(resumed.actor.module[0].module.encoder.loc, enc.loc)
     with pytest.raises(ValueError, match="needs demo_path"):
         HILConfig(obs_scaling="demos")
+
+
+def test_progress_shaping_shapes_the_online_and_the_demo_rewards(tmp_path, demos):
+    sparse = HILTrainer(_cfg(total_steps=60, demo_path=demos), str(tmp_path / "sparse"))
+    shaped = HILTrainer(_cfg(total_steps=60, demo_path=demos, progress_shaping=1.0), str(tmp_path / "shaped"))
+    demo_rewards = [t.buffer.demo.storage.get(list(range(len(t.buffer.demo))))["next", "reward"] for t in (sparse, shaped)]
+    assert set(demo_rewards[0].unique().tolist()) <= {0.0, 1.0} and len(demo_rewards[1].unique()) > 2
+    ep = shaped.collect_episode()
+    assert len(ep["next", "reward"].unique()) > 2  # the training env's reward is shaped too
+    sparse.close()
+    shaped.close()
+    with pytest.raises(ValueError, match="progress_shaping"):
+        _cfg(progress_shaping=-1.0)

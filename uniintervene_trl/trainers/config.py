@@ -78,6 +78,10 @@ class HILConfig:
         hidden: widths of the actor/critic heads.
         sac: SAC hyper-parameters.
         operator: ``OperatorConfig`` field overrides (dict).
+        progress_shaping: weight of potential-based reward shaping with the task's privileged
+            progress on the training envs (:class:`~ur7e_envs.wrappers.ProgressShapedReward`,
+            ``gamma`` = ``sac.gamma``; the optimal policy unchanged); 0: the sparse success reward
+            (HIL-SERL, the paper). A diagnostic: progress is not observable on a real robot.
         env_kwargs: task constructor arguments for training and evaluation envs (e.g.
             ``{"allow_release": False}`` for RAMInsertion: HIL-SERL's ``GripperCloseEnv``).
         num_threads: torch threads (1 is fastest for these small networks).
@@ -135,6 +139,7 @@ class HILConfig:
     sac: SACConfig = field(default_factory=SACConfig)
     operator: dict = field(default_factory=dict)
     env_kwargs: dict = field(default_factory=dict)
+    progress_shaping: float = 0.0
     num_threads: int = 1
     progress_bar: bool = True
     num_workers: int = 1
@@ -149,6 +154,8 @@ class HILConfig:
     human_realtime: bool = True
 
     def __post_init__(self):
+        if self.progress_shaping < 0:
+            raise ValueError(f"progress_shaping must be >= 0, got {self.progress_shaping}")
         if self.num_workers < 1:
             raise ValueError(f"HILConfig.num_workers must be >= 1, got {self.num_workers}")
         if self.collection not in COLLECTIONS:

@@ -59,6 +59,7 @@ from tqdm.auto import tqdm
 from .._keys import obs_keys
 from .._utils import atomic_dir, ray_init_kwargs
 from ..collectors.weight_sync import CollectorWorkerDied, WorkerWatchingWeightSync
+from ..data.demos import shape_progress_rewards
 from ..data.episodes import EpisodeLog, select_transition_keys
 from ..data.nstep import nstep_transitions
 from ..data.replay import AGENT, HUMAN, InterventionReplayBuffer, tag_transitions
@@ -168,6 +169,8 @@ class HILTrainer:
             self._restore(state)
         else:
             if demos is not None:
+                if cfg.progress_shaping:  # the demos' rewards as the shaped training envs give them
+                    demos = shape_progress_rewards(demos, cfg.sac.gamma, cfg.progress_shaping)
                 self.buffer.add_demos(self._nstep(demos))
             with open(os.path.join(run_dir, "config.json"), "w") as f:
                 json.dump(cfg.to_dict(), f, indent=2)
@@ -196,6 +199,11 @@ class HILTrainer:
         wrappers: list = []
         if self.config.human_device is not None:  # a person instead of the simulated operator
             op, wrappers = self._human_operator()
+        if self.config.progress_shaping:
+            from ur7e_envs.wrappers import ProgressShapedReward
+
+            wrappers = [*wrappers, functools.partial(ProgressShapedReward, gamma=self.config.sac.gamma,
+                                                     weight=self.config.progress_shaping)]
         extra = self.method.transforms(self) if self.method.transforms else []
         if worker is not None:
             extra = [*extra, WorkerTag(worker)]
