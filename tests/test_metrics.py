@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -227,3 +229,18 @@ def test_collection_table_puts_each_path_beside_the_sync_row_of_its_task():
     assert sync[:8] == ["PickEggplant", "sync", "1", "0 1", "90 / 50", "70", "30.0", "1.00"]  # IR pooled: 600 / 2000
     asy = [c.strip() for c in lines[3].strip("|").split("|")]
     assert asy[1:3] == ["async", "2"] and asy[8:10] == ["8.3", "1.50"]  # 750 s / 500 s
+
+
+def _imported(code: str) -> list[str]:
+    out = subprocess.run([sys.executable, "-c", code + "; import json, sys; print(json.dumps(sorted(sys.modules)))"],
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout)
+
+
+def test_light_metrics_skip_torch_and_losses_skip_the_trainers():
+    mods = _imported("import uniintervene_trl.metrics, uniintervene_trl.tables")
+    assert "torch" not in mods   # the torch-backed metrics are imported on first access
+    mods = _imported("from uniintervene_trl.metrics import value_quality")
+    assert "uniintervene_trl.metrics.value" in mods
+    mods = _imported("import uniintervene_trl.objectives")
+    assert not any(m.startswith("uniintervene_trl.trainers") for m in mods)

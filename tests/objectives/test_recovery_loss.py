@@ -170,10 +170,3 @@ def test_train_with_renamed_keys_and_bad_tokens():
     bad[RECOVERY_TOKENS_KEY][0, 0] = V + 3
     with pytest.raises(ValueError, match="outside"):
         train_recovery_policy(bad, None, _config(), epochs=1)
-
-
-def test_trainer_names_still_import_from_objectives():
-    from uniintervene_trl.objectives import train_recovery_policy as old
-    from uniintervene_trl.objectives.recovery import evaluate_recovery_policy as old_eval
-
-    assert old is train_recovery_policy and old_eval is evaluate_recovery_policy

@@ -7,12 +7,8 @@ import pytest
 import torch
 import ur7e_envs
 
-from uniintervene_trl.data.rollouts import (
-    RolloutConfig,
-    RolloutDataset,
-    SplitConfig,
-    collect_rollouts,
-)
+from uniintervene_trl.collectors.rollouts import RolloutConfig, collect_rollouts
+from uniintervene_trl.data.rollouts import RolloutDataset, SplitConfig
 from uniintervene_trl.modules.value import ProxyValue
 from uniintervene_trl.recovery import score_episodes
 from uniintervene_trl.recovery.evaluation import failure_states, recovery_rates, run_recovery_trials

@@ -7,13 +7,11 @@ a frozen proxy value).
 
 Nothing here collects episodes or runs a policy: that is :mod:`uniintervene_trl.collectors`
 (``collect_demos``, ``collect_rollouts``, ``ExpertPolicy``, ``PerturbedExpertPolicy``,
-``PerturbationConfig``, ``RolloutConfig``), whose names stay importable from here for older
-code (resolved on first access, so importing ``data`` does not import the collectors).
+``PerturbationConfig``, ``RolloutConfig``).
 """
 
 from __future__ import annotations
 
-from .._utils import moved_names
 from .agreement import LabelAgreement, label_agreement, stagnation_ground_truth
 from .critic_targets import INTERVENTION_TARGET_KEYS, TargetConfig, prepare_intervention_data
 from .demos import load_demo_dataset
@@ -91,14 +89,3 @@ __all__ = [
     "TargetConfig",
     "prepare_intervention_data",
 ]
-
-# moved to uniintervene_trl.collectors / uniintervene_trl.envs (data must not import them)
-__getattr__ = moved_names(__name__, {
-    "ExpertPolicy": "uniintervene_trl.collectors.policies",
-    "PerturbationConfig": "uniintervene_trl.collectors.policies",
-    "PerturbedExpertPolicy": "uniintervene_trl.collectors.policies",
-    "RolloutConfig": "uniintervene_trl.collectors.rollouts",
-    "collect_demos": "uniintervene_trl.collectors.demos",
-    "collect_rollouts": "uniintervene_trl.collectors.rollouts",
-    "task_instruction": "uniintervene_trl.envs",
-})

@@ -16,8 +16,7 @@ episode / time indices that later code needs to rebuild windows.
 
 The collection side (:class:`~uniintervene_trl.collectors.policies.PerturbationConfig`,
 :class:`~uniintervene_trl.collectors.rollouts.RolloutConfig`, ``sample_plan``,
-``PerturbedExpertPolicy``, ``collect_rollouts``) lives in :mod:`uniintervene_trl.collectors`;
-those names stay importable from here for older code.
+``PerturbedExpertPolicy``, ``collect_rollouts``) lives in :mod:`uniintervene_trl.collectors`.
 """
 
 from __future__ import annotations
@@ -33,7 +32,6 @@ import numpy as np
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase
 
-from .._utils import moved_names
 from .episodes import load_episodes
 from .targets import nttg_labels
 
@@ -56,19 +54,6 @@ PERTURBATIONS: dict[str, int] = {"none": 0, "stall": 1, "jitter": 2, "jam": 3, "
 #: the per-step key that records the injected perturbation (``[T, 1]`` int64)
 PERTURBATION_KEY: NestedKey = "perturbation"
 SPLITS: tuple[str, ...] = ("train", "val", "test")
-
-# moved to uniintervene_trl.collectors (this module must not import it: data sits below it)
-__getattr__ = moved_names(__name__, {
-    "EPISODE_MODES": "uniintervene_trl.collectors.rollouts",
-    "EpisodeMode": "uniintervene_trl.collectors.rollouts",
-    "RolloutConfig": "uniintervene_trl.collectors.rollouts",
-    "collect_rollouts": "uniintervene_trl.collectors.rollouts",
-    "sample_plan": "uniintervene_trl.collectors.rollouts",
-    "JamStyle": "uniintervene_trl.collectors.policies",
-    "PerturbationConfig": "uniintervene_trl.collectors.policies",
-    "PerturbationKind": "uniintervene_trl.collectors.policies",
-    "PerturbedExpertPolicy": "uniintervene_trl.collectors.policies",
-})
 
 
 @dataclass(frozen=True)

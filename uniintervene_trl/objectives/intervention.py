@@ -23,8 +23,7 @@ Where the rest went: the target preparation (``TargetConfig``, ``prepare_interve
 ``running_normalize_history``) is in :mod:`uniintervene_trl.data`, the training loop and its
 evaluation (``InterventionTrainConfig``, ``train_intervention``, ``fit_normalization``,
 ``evaluate_intervention``) in :mod:`uniintervene_trl.trainers.intervention`, the label report
-in :mod:`uniintervene_trl.metrics.intervention`; those names stay importable from here
-(resolved on first access, so the losses do not import the trainers).
+in :mod:`uniintervene_trl.metrics.intervention`.
 """
 
 from __future__ import annotations
@@ -37,14 +36,12 @@ import torch.nn.functional as F
 from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from .._utils import moved_names
 from ..data.critic_targets import INTERVENTION_TARGET_KEYS
 from ..modules.intervention import INTERVENTION_OUT_KEYS, InterventionNet, make_intervention_module
 from ._keyed import KeyedLossModule
 from .losses import binary_focal_loss
 
 __all__ = [
-    "INTERVENTION_TARGET_KEYS",
     "InterventionLoss",
     "InterventionLossConfig",
     "normalized_mse",
@@ -263,17 +260,3 @@ class InterventionLoss(KeyedLossModule):
         out = TensorDict(terms, [])
         out["loss"] = sum(terms.values())
         return out
-
-
-#: names moved out of the objectives layer -> their module; importable from here for older code
-_MOVED = {
-    "TargetConfig": "uniintervene_trl.data.critic_targets",
-    "prepare_intervention_data": "uniintervene_trl.data.critic_targets",
-    "running_normalize_history": "uniintervene_trl.data.targets",
-    "InterventionTrainConfig": "uniintervene_trl.trainers.intervention",
-    "evaluate_intervention": "uniintervene_trl.trainers.intervention",
-    "fit_normalization": "uniintervene_trl.trainers.intervention",
-    "train_intervention": "uniintervene_trl.trainers.intervention",
-    "trigger_label_report": "uniintervene_trl.metrics.intervention",
-}
-__getattr__ = moved_names(__name__, _MOVED)

@@ -26,8 +26,7 @@ Where the rest went: the batches (``CANDIDATES_KEY``, ``make_value_batch``,
 ``add_instruction_embedding``) are in :mod:`uniintervene_trl.data.value_batches`, the training
 loop (``ProxyValueTrainConfig``, ``train_proxy_value``, its epochs and early stopping) in
 :mod:`uniintervene_trl.trainers.value`, the quality metrics (``spearman``,
-``episode_values``, ``value_quality``) in :mod:`uniintervene_trl.metrics`; those names stay
-importable from here (resolved on first access, so the loss does not import the trainers).
+``episode_values``, ``value_quality``) in :mod:`uniintervene_trl.metrics`.
 """
 
 from __future__ import annotations
@@ -42,13 +41,11 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
-from .._utils import moved_names
 from ..data.value_batches import CANDIDATES_KEY
 from ..modules.value import INSTRUCTION_KEY, make_proxy_value_module, value_in_keys
 from ._keyed import KeyedLossModule
 
 __all__ = [
-    "CANDIDATES_KEY",
     "ProxyValueLossConfig",
     "ProxyValueLoss",
 ]
@@ -323,16 +320,3 @@ def _unwrap(module: nn.Module) -> nn.Module:
     """The net inside a :func:`make_proxy_value_module` wrapper (else the TensorDict module's module)."""
     inner = getattr(module, "module", module)
     return getattr(inner, "net", inner)
-
-
-#: names moved out of the objectives layer -> their module; importable from here for older code
-_MOVED = {
-    "add_instruction_embedding": "uniintervene_trl.data.value_batches",
-    "make_value_batch": "uniintervene_trl.data.value_batches",
-    "ProxyValueTrainConfig": "uniintervene_trl.trainers.value",
-    "train_proxy_value": "uniintervene_trl.trainers.value",
-    "spearman": "uniintervene_trl.metrics.scores",
-    "episode_values": "uniintervene_trl.metrics.value",
-    "value_quality": "uniintervene_trl.metrics.value",
-}
-__getattr__ = moved_names(__name__, _MOVED)

@@ -29,7 +29,6 @@ from .._keys import (
     INSTRUCTION_EMBEDDING_KEY,
     RECOVERY_TOKENS_KEY,
 )
-from .._utils import moved_names
 from ..modules.recovery_policy import RecoveryPolicy
 from ..modules.recovery_tokens import teacher_forcing_inputs
 from ._keyed import KeyedLossModule
@@ -183,8 +182,3 @@ class RecoveryLoss(KeyedLossModule):
             if self.sequence_accuracy:
                 out["sequence_accuracy"] = correct.all(-1).float().mean()
         return TensorDict(out, [])
-
-
-# moved to trainers.recovery; importable from here for older code
-__getattr__ = moved_names(__name__, {"evaluate_recovery_policy": "uniintervene_trl.trainers.recovery",
-                                     "train_recovery_policy": "uniintervene_trl.trainers.recovery"})
