@@ -65,19 +65,20 @@ def format_screening_table(runs: Sequence[Mapping], method: str = "hil_serl",
 
 
 def format_lever_seeds_table(runs: Sequence[Mapping], method: str = "hil_serl", min_seeds: int = 2) -> str:
-    """A lever against the defaults on the same seeds: per task, SR per seed and mean, IR pooled.
+    """A lever against the defaults on the same seeds: per task, SR per seed and mean, IR pooled, wall-clock.
 
     Rows are the (task, lever) pairs run on at least ``min_seeds`` seeds; the defaults are the
     latest default record of each of those seeds. IR is pooled over the seeds (human steps over
-    env steps), as Table 1 pools it.
+    env steps), as Table 1 pools it; wall-clock is the mean minutes per run (each run's own
+    conditions: how busy the machine was is not in the record).
 
     Examples:
         >>> def run(seed, sr, levers):
         ...     return {"method": "hil_serl", "task": "PickEggplant", "seed": seed, "sr": sr, "steps": 100,
-        ...             "human_steps": 40, "ir": 0.4, "config": levers, "date": str(seed)}
+        ...             "human_steps": 40, "ir": 0.4, "config": levers, "date": str(seed), "wall_clock_s": 600.0}
         >>> runs = [run(0, 0.5, {}), run(1, 0.1, {}), run(0, 0.9, {"utd": 2.0}), run(1, 0.7, {"utd": 2.0})]
         >>> format_lever_seeds_table(runs).splitlines()[2]
-        '| PickEggplant | utd 2.0 | 0, 1 | 50 / 10 (30) | 90 / 70 (80) | 40.0 | 40.0 |'
+        '| PickEggplant | utd 2.0 | 0, 1 | 50 / 10 (30) | 90 / 70 (80) | 40.0 | 40.0 | 10 / 10 |'
     """
     mine = [r for r in runs if r.get("method") == method]
     defaults: dict[tuple, Mapping] = {}
@@ -94,8 +95,13 @@ def format_lever_seeds_table(runs: Sequence[Mapping], method: str = "hil_serl", 
         human = sum(r.get("human_steps") or 0 for r in rs)
         return f"{100 * human / steps:.1f}" if steps else "–"
 
-    out = ["| Task | lever | seeds | defaults SR (%), mean | lever SR (%), mean | defaults IR (%) | lever IR (%) |",
-           "|---|---|---|---|---|---|---|"]
+    def minutes(rs) -> str:
+        walls = [r["wall_clock_s"] for r in rs if r.get("wall_clock_s")]
+        return f"{float(np.mean(walls)) / 60:.0f}" if walls else "–"
+
+    out = ["| Task | lever | seeds | defaults SR (%), mean | lever SR (%), mean | defaults IR (%) | lever IR (%) | "
+           "wall-clock (min per run, defaults / lever) |",
+           "|---|---|---|---|---|---|---|---|"]
     keys = sorted(levers, key=lambda k: (TASK_ORDER.index(k[0]) if k[0] in TASK_ORDER else 99, k[1]))
     for task, lever in keys:
         seeds = sorted(s for s in levers[(task, lever)] if (task, s) in defaults)
@@ -108,7 +114,7 @@ def format_lever_seeds_table(runs: Sequence[Mapping], method: str = "hil_serl", 
             return " / ".join(f"{100 * r['sr']:.0f}" for r in rs) + f" ({100 * float(np.mean([r['sr'] for r in rs])):.0f})"
 
         out.append(f"| {task} | {lever} | {', '.join(map(str, seeds))} | {srs(base)} | {srs(new)} | {pooled(base)} | "
-                   f"{pooled(new)} |")
+                   f"{pooled(new)} | {minutes(base)} / {minutes(new)} |")
     return "\n".join(out)
 
 
