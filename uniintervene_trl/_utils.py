@@ -11,7 +11,7 @@ import tempfile
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
-__all__ = ["atomic_dir", "moved_names", "ray_init_kwargs"]
+__all__ = ["atomic_dir", "lazy_names", "ray_init_kwargs"]
 
 
 @contextlib.contextmanager
@@ -45,21 +45,21 @@ def atomic_dir(path: str) -> Iterator[str]:
         shutil.rmtree(old)
 
 
-def moved_names(module: str, homes: Mapping[str, str]) -> Callable[[str], Any]:
-    """A module ``__getattr__`` that keeps names moved to other modules importable from ``module``.
+def lazy_names(module: str, homes: Mapping[str, str]) -> Callable[[str], Any]:
+    """A module ``__getattr__`` that imports some of ``module``'s public names on first access (PEP 562).
 
-    ``homes`` maps each moved name to the module that defines it now; the first access imports
-    that module (so the old home need not import it, e.g. when it sits in a lower layer) and
-    caches the object in ``module``'s namespace.
+    ``homes`` maps each such name to the module that defines it; the first access imports that
+    module and caches the object in ``module``'s namespace, so importing ``module`` itself stays
+    light (e.g. :mod:`uniintervene_trl.metrics` without torch).
 
     Examples:
         >>> import types
-        >>> old = sys.modules["old_home"] = types.ModuleType("old_home")
-        >>> old.__getattr__ = moved_names("old_home", {"dedent": "textwrap"})
-        >>> from old_home import dedent
-        >>> dedent.__module__, "dedent" in vars(old)
+        >>> light = sys.modules["light_home"] = types.ModuleType("light_home")
+        >>> light.__getattr__ = lazy_names("light_home", {"dedent": "textwrap"})
+        >>> from light_home import dedent
+        >>> dedent.__module__, "dedent" in vars(light)
         ('textwrap', True)
-        >>> del sys.modules["old_home"]
+        >>> del sys.modules["light_home"]
     """
 
     def __getattr__(name: str) -> Any:

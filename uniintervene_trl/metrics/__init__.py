@@ -18,7 +18,7 @@ not import torch.
 
 from __future__ import annotations
 
-from .._utils import moved_names
+from .._utils import lazy_names
 from .agentic import chunk_outcomes, takeover_sources, trigger_delays
 from .critic_table import PAPER_TABLE2, format_critic_table
 from .protocol import (
@@ -54,7 +54,7 @@ __all__ = [
 ]
 
 # torch-backed metrics, imported on first access (see the module docstring)
-__getattr__ = moved_names(__name__, {
+__getattr__ = lazy_names(__name__, {
     "episode_values": "uniintervene_trl.metrics.value",
     "value_quality": "uniintervene_trl.metrics.value",
     "SCORE_KEYS": "uniintervene_trl.metrics.intervention",
