@@ -85,10 +85,14 @@ def sacloss_stepper(state_dim: int, cta_ratio: int, batches) -> Callable[[], Non
 
 def fused_stepper(state_dim: int, cta_ratio: int, batches, compile: bool = True, num_critics: int = 2,
                   num_min_qs: int | None = None) -> Callable[[], None]:
-    """One :meth:`SACLearner.update` of the fused learner (HIL-SERL defaults; RLPD's ensemble with ``num_critics``)."""
+    """One :meth:`SACLearner.update` of the fused learner (HIL-SERL's SAC, RLPD's ensemble with ``num_critics``).
+
+    ``bc_weight=0``: the math SACLoss runs, so the two are timed like for like (the BC term of the
+    default adds one masked regression on the actor's output).
+    """
     actor, critic = make_sac_modules(Bounded(-1.0, 1.0, (ACTION_DIM,)), state_dim)
     learner = SACLearner(actor, critic, SACConfig(cta_ratio=cta_ratio, compile=compile, num_qvalue_nets=num_critics,
-                                                  num_min_qs=num_min_qs))
+                                                  num_min_qs=num_min_qs, bc_weight=0.0))
     return lambda: learner.update(lambda n: next(batches))
 
 

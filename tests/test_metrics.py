@@ -193,6 +193,25 @@ def test_table2_uses_the_tasks_every_row_has_and_the_agentic_table_ratio():
     assert row.split("|")[7].strip() == "0.50"  # IR 0.2 / 0.4
 
 
+def test_agentic_rows_pair_with_the_baseline_at_their_sac_settings_and_say_so():
+    """After a SAC default changed, an agentic row run before it is compared with the baseline of its settings."""
+    from uniintervene_trl.results import latest_runs
+    from uniintervene_trl.tables import format_agentic_table, format_table1_runs
+
+    old = {"sac.bc_weight": 0.0}
+    every = [{**_rec("hil_serl", "PickEggplant", 0, 0.9, ir=0.4, steps=100), "config": old},
+             {**_rec("uniintervene", "PickEggplant", 0, 0.9, ir=0.3, steps=100), "config": old},
+             _rec("hil_serl", "PickEggplant", 0, 1.0, ir=0.2, steps=100)]  # at today's defaults, later
+    latest = latest_runs(every)
+    rows = {r.split("|")[2].strip(): r.split("|")[7].strip()
+            for r in format_agentic_table(latest, baselines=every).splitlines()[2:] if r.startswith("| Pick")}
+    assert rows == {"HIL-SERL": "1.00", "HIL-SERL + UniIntervene (sac.bc_weight 0.0)": "0.75"}  # 0.3 / 0.4, not / 0.2
+    assert format_agentic_table(latest).splitlines()[3].split("|")[7].strip() == "--"  # no baseline at its settings
+    table1 = format_table1_runs(latest).splitlines()
+    assert table1[2].startswith("| HIL-SERL | 100* / 90 | 20.0 / 28.7 |")
+    assert table1[3].startswith("| HIL-SERL + UniIntervene (sac.bc_weight 0.0) | 90* / ")
+
+
 def test_variant_runs_sit_beside_the_protocol_rows_of_their_seed():
     from uniintervene_trl.tables import format_agentic_diagnosis, format_variant_runs_table
 

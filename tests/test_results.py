@@ -16,9 +16,12 @@ from uniintervene_trl.results import (
     config_diff,
     git_commit,
     load_runs,
+    move_runs,
+    rebase_default,
     replace_marked_section,
     run_record,
     select_runs,
+    strip_defaults,
 )
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
@@ -169,3 +172,61 @@ def test_readme_has_the_table_markers():
         readme = f.read()
     for name in ("table1", "hil_serl_seeds"):
         replace_marked_section(readme, name, "x")  # each pair present exactly once, in order
+
+
+def test_rebase_default_keeps_every_record_true_after_a_default_changes(tmp_path):
+    head = git_commit(ROOT).removesuffix("-dirty")  # the commit that "changed the default"
+    path = str(tmp_path / "runs.json")
+    append_run(path, _record())  # an earlier commit, the old default: must say so
+    append_run(path, _record(seed=1, config={"sac.bc_weight": 0.5}))  # an earlier commit, the new value: says so
+    append_run(path, _record(seed=2, commit=head))  # made at the change: ran the new default
+    append_run(path, _record(seed=3, commit=None))  # unknown commit: left alone
+    append_run(path, _record(method="bc", seed=4))  # not a method the setting applies to
+    assert rebase_default(path, "sac.bc_weight", 0.0, "HEAD", methods=["hil_serl"], repo=ROOT) == 1
+    want = [{"sac.bc_weight": 0.0}, {"sac.bc_weight": 0.5}, {}, {}, {}]
+    assert [r["config"] for r in load_runs(path)] == want
+    assert rebase_default(path, "sac.bc_weight", 0.0, "HEAD", methods=["hil_serl"], repo=ROOT) == 0  # idempotent
+    assert [strip_defaults(r, {"sac.bc_weight": 0.5})["config"] for r in load_runs(path)] == \
+        [{"sac.bc_weight": 0.0}, {}, {}, {}, {}]  # read against today's defaults
+    with pytest.raises(ResultsError, match="git does not know"):
+        rebase_default(path, "sac.bc_weight", 0.0, "no-such-commit", repo=ROOT)
+    bad = tmp_path / "bad.json"
+    bad.write_bytes(b'[{"method": "hil_serl"}]')
+    with pytest.raises(ResultsError, match="missing field"):
+        rebase_default(str(bad), "sac.bc_weight", 0.0, "HEAD", repo=ROOT)
+    assert bad.read_bytes() == b'[{"method": "hil_serl"}]'
+
+
+def test_move_runs_appends_to_the_destination_and_loses_nothing(tmp_path):
+    src, dst = str(tmp_path / "screening.json"), str(tmp_path / "runs.json")
+    append_run(dst, _record(seed=0))
+    for seed, config in ((0, {}), (1, {"utd": 2.0}), (2, {})):
+        append_run(src, _record(seed=seed, config=config, commit="def5678"))
+    assert move_runs(src, dst, lambda r: not r["config"]) == 2
+    assert [r["seed"] for r in load_runs(src)] == [1]
+    assert [(r["seed"], r["commit"]) for r in load_runs(dst)] == [(0, "abc1234"), (0, "def5678"), (2, "def5678")]
+    assert select_runs(load_runs(dst))[0]["commit"] == "def5678"  # the moved record is the latest of its seed
+    with pytest.raises(ValueError, match="same file"):
+        move_runs(src, src, bool)
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(ResultsError):
+        move_runs(src, str(tmp_path / "bad.json"), bool)
+    assert [r["seed"] for r in load_runs(src)] == [1]  # nothing moved
+
+
+def test_rebase_recipe_rebases_and_promotes(tmp_path):
+    runs, screening = str(tmp_path / "runs.json"), str(tmp_path / "screening.json")
+    append_run(runs, _record())
+    append_run(runs, _record(method="bc", ir=None, ir_thirds=None, training_success=None))
+    bc_default = {"sac.bc_weight": 0.5, "eval_every": 10000}  # the lever's run, now at today's default
+    append_run(screening, _record(config=bc_default, commit="def5678"))
+    append_run(screening, _record(config={"sac.bc_weight": 0.5, "utd": 2.0}, commit="def5678"))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([ROOT, os.path.join(ROOT, "envs")])}
+    cmd = [sys.executable, os.path.join(ROOT, "recipes", "rebase_results.py"), "--key", "sac.bc_weight",
+           "--old", "0.0", "--changed-in", "HEAD", runs, screening, "--promote", screening, runs]
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    assert "1 hil_serl record(s) at the defaults moved" in out
+    assert [r["config"] for r in load_runs(runs)] == [{"sac.bc_weight": 0.0}, {}, bc_default]
+    assert [r["config"] for r in load_runs(screening)] == [{"sac.bc_weight": 0.5, "utd": 2.0}]
+    bad = subprocess.run(cmd[:2] + [runs], env=env, capture_output=True, text=True)
+    assert bad.returncode != 0 and "--changed-in" in bad.stderr

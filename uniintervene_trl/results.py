@@ -33,7 +33,7 @@ import math
 import os
 import subprocess
 import tempfile
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from typing import Any
 
 __all__ = [
@@ -47,6 +47,9 @@ __all__ = [
     "validate_run",
     "append_run",
     "load_runs",
+    "rebase_default",
+    "strip_defaults",
+    "move_runs",
     "select_runs",
     "latest_runs",
     "atomic_write_text",
@@ -451,6 +454,108 @@ def load_runs(path: str, validate: bool = True) -> list[dict]:
         for i, r in enumerate(runs):
             validate_run(r, f"{path} entry {i}")
     return runs
+
+
+# ------------------------------------------------------------------------ changed defaults
+def rebase_default(path: str, key: str, old: Any, changed_in: str, methods: Iterable[str] | None = None,
+                   repo: str | None = None) -> int:
+    """Keep the records of ``path`` true after the default of ``key`` changed from ``old`` in commit ``changed_in``.
+
+    A record's ``config`` lists the settings that differ from the defaults of its commit
+    (:func:`config_diff`), so once a default changes, the records made before would claim the new
+    value. This writes ``key: old`` into every record of a commit before ``changed_in`` (not
+    ``changed_in`` itself nor a later commit of HEAD's history) that does not list ``key``; records
+    that list it, and records without a commit, are left as they are. Running it again changes
+    nothing. Read records with :func:`strip_defaults` to compare them with today's defaults. Locked
+    and atomic, like :func:`append_run`; an invalid file raises :class:`ResultsError` and is left
+    as it is.
+
+    Args:
+        path: a run-records file, e.g. :data:`DEFAULT_RESULTS`.
+        key: the flattened config key, e.g. ``"sac.bc_weight"``.
+        old: the default the records before the change ran.
+        changed_in: the commit that changed the default (a hash or ref git knows).
+        methods: only the records of these methods (those the setting applies to); ``None``: all.
+        repo: the git checkout (default: this package's).
+
+    Returns:
+        the number of records changed.
+
+    Examples:
+        >>> path = os.path.join(tempfile.mkdtemp(), "runs.json")
+        >>> r = {"method": "hil_serl", "task": "Reach", "seed": 0, "steps": 100, "sr": 0.5, "ir": 0.2,
+        ...      "ir_thirds": None, "training_success": None, "wall_clock_s": 1.0, "config": {}, "commit": "0000000"}
+        >>> _ = append_run(path, r), append_run(path, dict(r, seed=1, config={"sac.bc_weight": 0.5}))
+        >>> rebase_default(path, "sac.bc_weight", 0.0, "HEAD"), rebase_default(path, "sac.bc_weight", 0.0, "HEAD")
+        (1, 0)
+        >>> [x["config"] for x in load_runs(path)]
+        [{'sac.bc_weight': 0.0}, {'sac.bc_weight': 0.5}]
+    """
+    after = _commits_since(changed_in, repo)
+    methods = None if methods is None else set(methods)
+    with _locked(path):
+        runs = load_runs(path)
+        changed = 0
+        for r in runs:
+            commit = (r.get("commit") or "").removesuffix("-dirty")
+            if (methods is not None and r["method"] not in methods) or not commit or key in r["config"] \
+                    or any(h.startswith(commit) for h in after):
+                continue
+            r["config"][key] = _jsonable(old)
+            changed += 1
+        if changed:
+            atomic_write_text(path, json.dumps(runs, indent=1) + "\n")
+    return changed
+
+
+def strip_defaults(record: Mapping, defaults: Mapping[str, Any]) -> dict:
+    """A copy of ``record`` whose ``config`` lists only the settings that differ from ``defaults`` (flattened).
+
+    A record that states a value explicitly (a lever's run, or :func:`rebase_default`) then reads
+    like one made today: what equals today's default is not a difference.
+
+    Examples:
+        >>> strip_defaults({"config": {"sac.bc_weight": 0.5, "utd": 2.0}}, {"sac.bc_weight": 0.5, "utd": 1.0})
+        {'config': {'utd': 2.0}}
+    """
+    out = dict(record)
+    out["config"] = {k: v for k, v in (record.get("config") or {}).items()
+                     if not (k in defaults and _jsonable(defaults[k]) == v)}
+    return out
+
+
+def move_runs(src: str, dst: str, select: Callable[[Mapping], bool]) -> int:
+    """Move the records of ``src`` that ``select`` accepts to the end of ``dst`` (both locked, atomic).
+
+    ``dst`` is written first, then ``src`` without the moved records: an interruption between
+    the two leaves a record in both files, never in neither. Both files are validated before
+    anything is written (:class:`ResultsError`, nothing changed).
+
+    Returns:
+        the number of records moved.
+
+    Examples:
+        >>> d = tempfile.mkdtemp()
+        >>> src, dst = os.path.join(d, "screening.json"), os.path.join(d, "runs.json")
+        >>> r = {"method": "hil_serl", "task": "Reach", "seed": 0, "steps": 100, "sr": 0.5, "ir": 0.2,
+        ...      "ir_thirds": None, "training_success": None, "wall_clock_s": 1.0, "config": {}, "commit": None}
+        >>> _ = append_run(src, r), append_run(src, dict(r, seed=1, config={"utd": 2.0}))
+        >>> move_runs(src, dst, lambda r: not r["config"])
+        1
+        >>> [x["seed"] for x in load_runs(src)], [x["seed"] for x in load_runs(dst)]
+        ([1], [0])
+    """
+    if os.path.abspath(src) == os.path.abspath(dst):
+        raise ValueError(f"move_runs: source and destination are the same file {src!r}")
+    first, second = sorted((src, dst), key=os.path.abspath)  # one lock order: no deadlock
+    with _locked(first), _locked(second):
+        runs = load_runs(src)
+        target = load_runs(dst) if os.path.exists(dst) else []
+        moved = [r for r in runs if select(r)]
+        if moved:
+            atomic_write_text(dst, json.dumps(target + moved, indent=1) + "\n")
+            atomic_write_text(src, json.dumps([r for r in runs if not select(r)], indent=1) + "\n")
+    return len(moved)
 
 
 # -------------------------------------------------------------------------------- selection

@@ -11,7 +11,9 @@ from uniintervene_trl.modules import make_sac_modules
 from uniintervene_trl.objectives import SACConfig, SACLearner
 
 SPEC = Bounded(-1.0, 1.0, (7,))
-IMPLS = {"fused": {"compile": False}, "torchrl": {"impl": "torchrl", "backup_entropy": True, "actor_q_reduction": "min"}}
+# plain SAC on untagged batches: bc_weight=0 (the default 0.5 imitates the human-tagged rows)
+IMPLS = {"fused": {"compile": False, "bc_weight": 0.0},
+         "torchrl": {"impl": "torchrl", "backup_entropy": True, "actor_q_reduction": "min", "bc_weight": 0.0}}
 
 
 def _batch(n, state_dim=4, pixels=0):
@@ -63,7 +65,7 @@ def test_target_critic_is_a_polyak_average(impl):
 
 def test_drq_shift_applies_to_pixel_keys_only():
     learner = SACLearner(*make_sac_modules(SPEC, 4, "pixels", hidden=(16, 16), image_size=32),
-                         SACConfig(batch_size=4, image_shift=4, compile=False), pixel_keys=("pixels_scene", "pixels_wrist"))
+                         SACConfig(batch_size=4, image_shift=4, compile=False, bc_weight=0.0), pixel_keys=("pixels_scene", "pixels_wrist"))
     batch = _batch(16, pixels=32)
     ref = batch.clone()
     out = learner._augment(batch)
@@ -75,7 +77,7 @@ def test_drq_shift_applies_to_pixel_keys_only():
 
 def test_fused_drq_shift_applies_to_pixel_keys_only():
     learner = SACLearner(*make_sac_modules(SPEC, 4, "pixels", hidden=(16, 16), image_size=32),
-                         SACConfig(batch_size=4, image_shift=4, compile=False),
+                         SACConfig(batch_size=4, image_shift=4, compile=False, bc_weight=0.0),
                          pixel_keys=("pixels_scene", "pixels_wrist"))
     batch = _batch(16, pixels=32)
     obs, next_obs, action, *_ = learner._tensors(batch)

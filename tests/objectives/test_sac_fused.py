@@ -20,7 +20,7 @@ from uniintervene_trl.modules import make_sac_modules
 from uniintervene_trl.objectives import SACConfig, SACLearner
 
 SPEC = Bounded(-1.0, 1.0, (7,))
-SACLOSS_SETTINGS = dict(backup_entropy=True, actor_q_reduction="min")
+SACLOSS_SETTINGS = dict(backup_entropy=True, actor_q_reduction="min", bc_weight=0.0)
 
 
 def _batch(n, state_dim=4, steps=False, seed=None):
@@ -39,7 +39,7 @@ def _batch(n, state_dim=4, steps=False, seed=None):
 def _learner(seed=0, hidden=(32, 32), device="cpu", **cfg):
     torch.manual_seed(seed)
     actor, critic = make_sac_modules(SPEC, 4, hidden=hidden)
-    cfg = {"batch_size": 64, "compile": False, **cfg}
+    cfg = {"batch_size": 64, "compile": False, "bc_weight": 0.0, **cfg}  # plain SAC unless a test asks
     return SACLearner(actor, critic, SACConfig(**cfg), device=device), actor, critic
 
 
@@ -171,7 +171,7 @@ def test_target_entropy_defaults_to_minus_half_the_active_action_dim():
         assert SACLearner(actor, critic, SACConfig(**cfg), active_action_dim=4).target_entropy == -2.0
         assert SACLearner(actor, critic, SACConfig(target_entropy=-1.25, **cfg)).target_entropy == -1.25
     with pytest.raises(ValueError, match="active_action_dim"):
-        SACLearner(actor, critic, SACConfig(compile=False), active_action_dim=8)
+        SACLearner(actor, critic, SACConfig(compile=False, bc_weight=0.0), active_action_dim=8)
 
 
 def test_config_validation():
@@ -339,7 +339,7 @@ def test_fixed_observation_scaling_runs_in_the_batched_critic():
     scaling = (torch.tensor([0.5, -1.0, 0.0, 2.0]), torch.tensor([2.0, 0.5, 1.0, 4.0]))
     torch.manual_seed(0)
     actor, critic = make_sac_modules(SPEC, 4, hidden=(32, 32), obs_scaling=scaling)
-    f = SACLearner(actor, critic, SACConfig(batch_size=16, compile=False))
+    f = SACLearner(actor, critic, SACConfig(batch_size=16, compile=False, bc_weight=0.0))
     assert f.fused.plan is not None  # batched matmuls, not vmap
     f.update(lambda n: _batch(n, seed=1))
     b = _batch(8, seed=2)
@@ -412,11 +412,14 @@ def test_bc_term_adds_the_mode_regression_on_human_transitions_only():
     want = 2.5 * (torch.tanh(loc[:10]) - t[2][:10]).pow(2).sum(-1).mean()
     _close(with_bc - without, want, msg="bc term")
     assert plain._bc_mask(batch) is None  # bc_weight 0: no term, no tag needed
+    assert SACConfig().bc_weight == 0.5  # the adopted default (issue 22, docs/hil_serl.md)
     with pytest.raises(KeyError, match="intervener"):
         learner._bc_mask(_batch(8))
     with pytest.raises(ValueError, match="bc_weight"):
         SACConfig(bc_weight=-1.0)
-    with pytest.raises(ValueError, match="bc_weight needs impl='fused'"):
-        SACConfig(bc_weight=1.0, impl="torchrl", **SACLOSS_SETTINGS)
+    with pytest.raises(ValueError, match="no behaviour-cloning term"):
+        SACConfig(**{**SACLOSS_SETTINGS, "bc_weight": 1.0}, impl="torchrl")
+    with pytest.raises(ValueError, match="bc_weight=0"):  # the default (0.5) must be switched off for SACLoss
+        SACConfig(impl="torchrl", backup_entropy=True, actor_q_reduction="min")
     metrics = learner.update(lambda n: batch[:n])
     assert math.isfinite(metrics["loss_actor"])

@@ -11,7 +11,7 @@ from __future__ import annotations
 import glob
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -74,8 +74,12 @@ def aggregate_runs(results: list[dict]) -> dict:
     return out
 
 
-def _table1(aggs: dict[str, dict[str, dict]], methods: Sequence[str]) -> str:
-    """Markdown Table 1 from ``aggs[method][task]`` (:func:`aggregate_runs` / :func:`aggregate_records`)."""
+def _table1(aggs: dict[str, dict[str, dict]], methods: Sequence[str], labels: Mapping[str, str] | None = None) -> str:
+    """Markdown Table 1 from ``aggs[method][task]`` (:func:`aggregate_runs` / :func:`aggregate_records`).
+
+    ``labels``: a row's name in place of :data:`METHOD_NAMES` (e.g. with the settings it ran).
+    """
+    labels = labels or {}
     head = "| Method | " + " | ".join(f"{t} SR (ours / paper) | {t} IR" for t in TASK_ORDER) + " | Avg SR (ours / paper) | Avg IR |"
     lines = [head, "|" + "---|" * (2 * len(TASK_ORDER) + 3)]
     for m in methods:
@@ -96,7 +100,7 @@ def _table1(aggs: dict[str, dict[str, dict]], methods: Sequence[str]) -> str:
         p_ir = f"{np.mean([v[1] for v in paper]):.1f}" if paper and all(v[1] is not None for v in paper) else "--"
         avg_sr = (f"{100 * np.mean(srs):.0f}" if srs else "--") + f" / {p_sr}"
         avg_ir = (f"{100 * np.mean(irs):.1f}" if irs else "--") + f" / {p_ir}"
-        lines.append(f"| {METHOD_NAMES.get(m, m)} | " + " | ".join(cells) + f" | {avg_sr} | {avg_ir} |")
+        lines.append(f"| {labels.get(m, METHOD_NAMES.get(m, m))} | " + " | ".join(cells) + f" | {avg_sr} | {avg_ir} |")
     lines.append("")
     lines.append("SR: % of 20 held-out evaluation episodes (deterministic policy, no takeovers), mean over seeds; "
                  "IR: human steps / all steps over the training runs; * fewer than 3 seeds.")

@@ -76,8 +76,11 @@ class SACConfig:
             after an optional random ``critic_subsample_size`` subset, ``None`` in HIL-SERL).
         bc_weight: weight of a behaviour-cloning term of the actor loss on the batch's
             human-tagged transitions (``intervener == 2``: demos and takeovers), the policy's
-            mode regressed on the human's action (:meth:`FusedSAC.losses`, TD3+BC); 0: plain
-            SAC (HIL-SERL). The fused learner only.
+            mode regressed on the human's action (:meth:`FusedSAC.losses`, TD3+BC). 0.5: the
+            adopted default (issue 22: mean SR over 3 seeds at 30k steps Pick 68 -> 100,
+            Tube 33 -> 70, RAM 23 -> 78, Fold 2 -> 100 %, IR lower on every task; the
+            "defaults and why" table of ``docs/hil_serl.md``); 0: plain SAC (HIL-SERL, the
+            paper; batches without an ``intervener`` tag need it). The fused learner only.
         n_step: return horizon of the stored transitions (see
             :func:`~uniintervene_trl.data.nstep_transitions`). The learner bootstraps with
             ``gamma ** steps_to_next_obs`` when batches carry ``"steps_to_next_obs"`` (else
@@ -92,7 +95,7 @@ class SACConfig:
         >>> SACConfig(impl="torchrl")
         Traceback (most recent call last):
         ...
-        ValueError: impl='torchrl' runs TorchRL's SACLoss, which backs up the entropy and takes the ensemble min in the actor loss: set backup_entropy=True and actor_q_reduction='min', or use impl='fused'
+        ValueError: impl='torchrl' runs TorchRL's SACLoss, which backs up the entropy, takes the ensemble min in the actor loss and has no behaviour-cloning term: set backup_entropy=True, actor_q_reduction='min' and bc_weight=0, or use impl='fused'
     """
 
     gamma: float = 0.97
@@ -108,7 +111,7 @@ class SACConfig:
     target_entropy: float | None = None
     backup_entropy: bool = False
     actor_q_reduction: Literal["mean", "min"] = "mean"
-    bc_weight: float = 0.0
+    bc_weight: float = 0.5
     n_step: int = 1
     impl: Literal["fused", "torchrl"] = "fused"
     compile: bool = True
@@ -137,14 +140,13 @@ class SACConfig:
             raise ValueError(f"actor_q_reduction must be 'mean' or 'min', got {self.actor_q_reduction!r}")
         if self.impl not in ("fused", "torchrl"):
             raise ValueError(f"impl must be 'fused' or 'torchrl', got {self.impl!r}")
-        if self.impl == "torchrl" and not (self.backup_entropy and self.actor_q_reduction == "min"):
-            raise ValueError("impl='torchrl' runs TorchRL's SACLoss, which backs up the entropy and takes the "
-                             "ensemble min in the actor loss: set backup_entropy=True and "
-                             "actor_q_reduction='min', or use impl='fused'")
         if self.bc_weight < 0:
             raise ValueError(f"bc_weight must be >= 0, got {self.bc_weight}")
-        if self.impl == "torchrl" and self.bc_weight:
-            raise ValueError("impl='torchrl' (SACLoss) has no behaviour-cloning term: bc_weight needs impl='fused'")
+        if self.impl == "torchrl" and not (self.backup_entropy and self.actor_q_reduction == "min"
+                                           and not self.bc_weight):
+            raise ValueError("impl='torchrl' runs TorchRL's SACLoss, which backs up the entropy, takes the "
+                             "ensemble min in the actor loss and has no behaviour-cloning term: set "
+                             "backup_entropy=True, actor_q_reduction='min' and bc_weight=0, or use impl='fused'")
         if self.impl == "torchrl" and self.num_min_qs not in (None, self.num_qvalue_nets):
             raise ValueError("impl='torchrl' (SACLoss) takes the min over the whole target ensemble: num_min_qs "
                              "needs impl='fused'")
@@ -356,7 +358,7 @@ class SACLearner(nn.Module):
         tag = batch.get(INTERVENER_KEY, None)
         if tag is None:
             raise KeyError(f"bc_weight={self.config.bc_weight} but the batch has no {INTERVENER_KEY!r} tag: "
-                           "the BC term imitates the human-tagged transitions")
+                           "the BC term imitates the human-tagged transitions (SACConfig(bc_weight=0): plain SAC)")
         tag = tag.to(self.device, non_blocking=True)
         return (tag.reshape(tag.shape[0], -1)[:, 0] == Intervener.HUMAN).float()
 

@@ -9,7 +9,7 @@ import numpy as np
 from ..metrics.protocol import METHOD_NAMES, TASK_ORDER
 from ..results import latest_runs
 from .hil_serl import run_levers
-from .protocol import METHOD_ORDER, _group, _ordered, aggregate_records
+from .protocol import METHOD_ORDER, _group, _ordered, aggregate_records, method_label, sac_settings
 from .recovery import _f
 
 __all__ = ["PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS", "format_agentic_table", "format_table2", "format_agentic_diagnosis", "format_variant_runs_table", "critic_variant_metrics"]
@@ -34,7 +34,8 @@ def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mappin
         | PickEggplant | 0 | HIL-SERL + UniIntervene: operator.pause_during_agentic True | 80 | 30.0 | 0.75 | 1.00 | 0.50 | abc |
     """
     latest = {(r["method"], r["task"], r["seed"]): r for r in latest_runs(runs)}
-    out = ["| Task | seed | run | SR (%) | IR (%) | IR / IR(HIL-SERL, same seed) | triggers / episode | "
+    same = {(r["method"], r["task"], r["seed"], sac_settings(r)): r for r in runs}  # the last one wins
+    out = ["| Task | seed | run | SR (%) | IR (%) | IR / IR(HIL-SERL, same seed and SAC settings) | triggers / episode | "
            "online recovery rate | commit |", "|---|---|---|---|---|---|---|---|---|"]
 
     def row(r: Mapping, label: str, base: Mapping | None) -> str:
@@ -50,11 +51,12 @@ def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mappin
 
     shown: set = set()
     for v in sorted(variants, key=order):
-        base = latest.get((baseline, v["task"], v["seed"]))
-        for ref in (base, latest.get((v["method"], v["task"], v["seed"]))):
-            if ref is not None and (ref["method"], ref["task"], ref["seed"]) not in shown:
-                shown.add((ref["method"], ref["task"], ref["seed"]))
-                out.append(row(ref, f"{METHOD_NAMES.get(ref['method'], ref['method'])}: protocol", base))
+        base = same.get((baseline, v["task"], v["seed"], sac_settings(v)))
+        proto = latest.get((v["method"], v["task"], v["seed"]))
+        for ref in (base, proto):
+            if ref is not None and id(ref) not in shown:
+                shown.add(id(ref))
+                out.append(row(ref, f"{method_label(ref['method'], [ref])}: protocol", base))
         out.append(row(v, f"{METHOD_NAMES.get(v['method'], v['method'])}: {run_levers(v)}", base))
     return "\n".join(out)
 
@@ -78,13 +80,26 @@ def _pct(x, fmt: str = ".0f") -> str:
     return "--" if x is None else format(100 * x, fmt)
 
 
-def format_agentic_table(runs: Sequence[Mapping], baseline: str = "hil_serl") -> str:
+def _paired_baseline(rs: Sequence[Mapping], pool: Sequence[Mapping], baseline: str) -> list[Mapping]:
+    """The latest ``baseline`` record per seed of ``rs``' task that ran the same SAC settings (:func:`sac_settings`)."""
+    settings = {sac_settings(r) for r in rs}
+    if len(settings) != 1:
+        return []
+    want, task = settings.pop(), rs[0]["task"]
+    return latest_runs([r for r in pool if r["method"] == baseline and r["task"] == task and sac_settings(r) == want])
+
+
+def format_agentic_table(runs: Sequence[Mapping], baseline: str = "hil_serl",
+                         baselines: Sequence[Mapping] | None = None) -> str:
     """Markdown table of the agentic runs per task beside the baseline: SR alone / with the module, IR, its ratio.
 
     Columns: seeds, SR of the policy alone, SR with the agentic module on (deployment), IR
-    (pooled over seeds), IR / IR(baseline) of the same task, share of steps the recovery ran,
-    triggers (chunks) per training episode, and the online recovery rate (chunks after which
-    no human took over within 20 steps).
+    (pooled over seeds), IR / IR(baseline) of the same task at the same SAC settings (the latest
+    baseline record per seed of ``baselines``, default ``runs``, whose ``sac.*`` settings equal
+    the row's: a row run before a SAC default changed is compared with the baseline run then),
+    share of steps the recovery ran, triggers (chunks) per training episode, and the online
+    recovery rate (chunks after which no human took over within 20 steps). A row whose runs
+    share non-default settings names them (:func:`~uniintervene_trl.tables.method_label`).
 
     Examples:
         >>> runs = [{"method": "hil_serl", "task": "PickEggplant", "seed": 0, "sr": 1.0, "ir": 0.4, "steps": 100},
@@ -96,16 +111,18 @@ def format_agentic_table(runs: Sequence[Mapping], baseline: str = "hil_serl") ->
     """
     grouped = _group(runs)
     methods = [m for m in _ordered(grouped, METHOD_ORDER) if m != "bc"]
-    head = ("| Task | method | seeds | SR (%) | SR with module (%) | IR (%) | IR / IR(HIL-SERL) | agentic steps (%) "
+    pool = runs if baselines is None else baselines
+    head = ("| Task | method | seeds | SR (%) | SR with module (%) | IR (%) | IR / IR(HIL-SERL, same SAC settings) "
+            "| agentic steps (%) "
             "| triggers / episode | online recovery rate |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for task in _ordered({t for m in grouped.values() for t in m}, TASK_ORDER):
-        base = aggregate_records(grouped.get(baseline, {}).get(task, []))
         for m in methods:
             rs = grouped.get(m, {}).get(task, [])
             if not rs:
                 continue
             agg = aggregate_records(rs)
+            base = aggregate_records(_paired_baseline(rs, pool, baseline))
             ratio = agg["ir"] / base["ir"] if base.get("ir") and agg.get("ir") is not None else None
             steps = float(np.sum([r["steps"] for r in rs]))
             agentic = [r for r in rs if r.get("agentic_steps") is not None]
@@ -113,7 +130,7 @@ def format_agentic_table(runs: Sequence[Mapping], baseline: str = "hil_serl") ->
             recovered = sum((r.get("recovery_rate") or 0) * (r.get("agentic_chunks") or 0) for r in agentic)
             srs_on = [r["sr_agentic"] for r in rs if r.get("sr_agentic") is not None]
             lines.append("| " + " | ".join([
-                task, METHOD_NAMES.get(m, m), f"{agg['seeds']}{'' if agg['seeds'] >= 3 else '*'}", _pct(agg["sr"]),
+                task, method_label(m, rs), f"{agg['seeds']}{'' if agg['seeds'] >= 3 else '*'}", _pct(agg["sr"]),
                 _pct(float(np.mean(srs_on))) if srs_on else "--", _pct(agg.get("ir"), ".1f"),
                 "--" if ratio is None else f"{ratio:.2f}",
                 _pct(sum(r["agentic_steps"] for r in agentic) / steps, ".1f") if agentic else "--",

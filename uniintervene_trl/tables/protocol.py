@@ -7,8 +7,10 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ..metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
+from .hil_serl import run_levers
 
-__all__ = ["METHOD_ORDER", "aggregate_records", "format_table1_runs", "settings_note", "format_seed_table"]
+__all__ = ["METHOD_ORDER", "aggregate_records", "sac_settings", "method_label", "format_table1_runs", "settings_note",
+           "format_seed_table"]
 
 #: the row order of Table 1 (other methods follow in name order)
 METHOD_ORDER = tuple(PAPER_TABLE1)
@@ -55,12 +57,42 @@ def _group(runs: Sequence[Mapping]) -> dict[str, dict[str, list[Mapping]]]:
     return out
 
 
+def sac_settings(record: Mapping) -> tuple:
+    """The SAC learner's non-default settings of a record (``sac.*`` keys): what a baseline must share.
+
+    Examples:
+        >>> sac_settings({"config": {"sac.bc_weight": 0.0, "agentic.recovery": "r", "demo_path": "d"}})
+        (('sac.bc_weight', 0.0),)
+    """
+    config = record.get("config") or {}
+    flat = {**{k: v for k, v in config.items() if not isinstance(v, Mapping)},
+            **{f"{k}.{kk}": vv for k, v in config.items() if isinstance(v, Mapping) for kk, vv in v.items()}}
+    return tuple(sorted((k, v) for k, v in flat.items() if k.startswith("sac.")))
+
+
+def method_label(method: str, records: Sequence[Mapping]) -> str:
+    """A table row's name: the method's, with the non-default settings all its records share.
+
+    Examples:
+        >>> method_label("uniintervene", [{"config": {"sac.bc_weight": 0.0}}] * 2)
+        'HIL-SERL + UniIntervene (sac.bc_weight 0.0)'
+        >>> method_label("hil_serl", [{"config": {}}, {"config": {"utd": 2.0}}])
+        'HIL-SERL (settings differ between runs)'
+    """
+    name = METHOD_NAMES.get(method, method)
+    levers = {run_levers(r) for r in records}
+    if not levers or levers == {"defaults"}:
+        return name
+    return f"{name} ({levers.pop()})" if len(levers) == 1 else f"{name} (settings differ between runs)"
+
+
 def format_table1_runs(runs: Sequence[Mapping], methods: Sequence[str] | None = None) -> str:
     """Markdown Table 1 from run records: SR / IR per task and average, ours / paper.
 
     Every record given counts (select the latest per seed first,
     :func:`~uniintervene_trl.results.select_runs`). An SR marked ``*`` comes from fewer than
-    the protocol's 3 seeds.
+    the protocol's 3 seeds. A row whose runs share settings other than today's defaults says
+    so in its name (:func:`method_label`, e.g. runs from before a default changed).
 
     Args:
         runs: run records.
@@ -76,7 +108,8 @@ def format_table1_runs(runs: Sequence[Mapping], methods: Sequence[str] | None = 
     grouped = _group(runs)
     methods = list(methods) if methods is not None else _ordered(grouped, METHOD_ORDER)
     aggs = {m: {t: aggregate_records(grouped.get(m, {}).get(t, [])) for t in TASK_ORDER} for m in methods}
-    return _table1(aggs, methods)
+    labels = {m: method_label(m, [r for rs in grouped.get(m, {}).values() for r in rs]) for m in methods}
+    return _table1(aggs, methods, labels)
 
 
 def _per_seed(values: Sequence, fmt) -> str:
