@@ -81,7 +81,7 @@ CONFIG_FLAGS: list[tuple[str, type, str, object, tuple | None, str]] = [
     ("--actor-q-reduction", SACConfig, "actor_q_reduction", str, ("mean", "min"),
      "how the actor loss reduces the critic ensemble"),
     ("--bc-weight", SACConfig, "bc_weight", float, None,
-     "behaviour-cloning term of the actor loss on the human's transitions (demos, takeovers); 0: none"),
+     "behaviour-cloning term of the actor loss on the human's transitions (demos, takeovers); default 0.5, 0: plain SAC"),
     ("--n-step", SACConfig, "n_step", int, None, "n-step return of the critic target"),
     ("--num-critics", SACConfig, "num_qvalue_nets", int, None, "critic ensemble size (RLPD: 10)"),
     ("--num-min-qs", SACConfig, "num_min_qs", int, None,

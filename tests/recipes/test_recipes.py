@@ -145,7 +145,8 @@ def test_demos_bc_hil_evaluate_table(workdir):
     out = _run("make_table.py", "--results", results, "--runs", "runs", "--out", "runs/table1.md",
                "--curves", "runs/curves", "--readme", readme, cwd=workdir)
     sr = f"{100 * hil['sr']:.0f}*"
-    hil_row = f"| HIL-SERL | -- / 90 | -- / 28.7 | -- / 60 | -- / 30.2 | {sr} / 85 | {100 * hil['ir']:.1f} / 32.3 |"
+    hil_row = (f"| HIL-SERL (sac.batch_size 32, sac.gamma 0.95) | -- / 90 | -- / 28.7 | -- / 60 | -- / 30.2 | {sr} / 85 "
+               f"| {100 * hil['ir']:.1f} / 32.3 |")  # the row names its non-default SAC settings
     bc_row = f"| BC (pi0.5-SFT row) | -- / 95 | -- / -- | -- / 30 | -- / -- | {100 * bc['sr']:.0f}* / 10 |"
     assert hil_row in out and bc_row in out
     with open(os.path.join(workdir, "runs", "table1.md")) as f:  # --out: the same tables in a file
@@ -159,7 +160,7 @@ def test_demos_bc_hil_evaluate_table(workdir):
     assert os.path.isfile(os.path.join(workdir, "runs", "curves", f"hil_serl_{task}.png"))
     # a filter on a config key (runs without it had the default) and the missing-marker error
     out = _run("make_table.py", "--results", results, "--filter", "sac.gamma=0.95", cwd=workdir)
-    assert "| HIL-SERL |" in out and "BC (pi0.5-SFT row)" not in out
+    assert "| HIL-SERL (sac.batch_size 32, sac.gamma 0.95) |" in out and "BC (pi0.5-SFT row)" not in out
     with open(readme, "w") as f:
         f.write("no markers\n")
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "make_table.py"), "--results", results,

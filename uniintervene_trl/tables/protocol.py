@@ -7,7 +7,6 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ..metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
-from .hil_serl import run_levers
 
 __all__ = ["METHOD_ORDER", "aggregate_records", "sac_settings", "method_label", "format_table1_runs", "settings_note",
            "format_seed_table"]
@@ -71,19 +70,24 @@ def sac_settings(record: Mapping) -> tuple:
 
 
 def method_label(method: str, records: Sequence[Mapping]) -> str:
-    """A table row's name: the method's, with the non-default settings all its records share.
+    """A table row's name: the method's, with the SAC settings (:func:`sac_settings`) its records share.
+
+    The SAC settings are what a row must share with the baseline it is compared with; a row run
+    before a SAC default changed names the old value.
 
     Examples:
-        >>> method_label("uniintervene", [{"config": {"sac.bc_weight": 0.0}}] * 2)
+        >>> method_label("uniintervene", [{"config": {"sac.bc_weight": 0.0, "utd": 2.0}}] * 2)
         'HIL-SERL + UniIntervene (sac.bc_weight 0.0)'
-        >>> method_label("hil_serl", [{"config": {}}, {"config": {"utd": 2.0}}])
-        'HIL-SERL (settings differ between runs)'
+        >>> method_label("hil_serl", [{"config": {}}, {"config": {"sac.gamma": 0.9}}])
+        'HIL-SERL (SAC settings differ between runs)'
     """
     name = METHOD_NAMES.get(method, method)
-    levers = {run_levers(r) for r in records}
-    if not levers or levers == {"defaults"}:
+    settings = {sac_settings(r) for r in records}
+    if not settings or settings == {()}:
         return name
-    return f"{name} ({levers.pop()})" if len(levers) == 1 else f"{name} (settings differ between runs)"
+    if len(settings) > 1:
+        return f"{name} (SAC settings differ between runs)"
+    return f"{name} ({', '.join(f'{k} {v}' for k, v in settings.pop())})"
 
 
 def format_table1_runs(runs: Sequence[Mapping], methods: Sequence[str] | None = None) -> str:
