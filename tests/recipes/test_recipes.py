@@ -394,14 +394,14 @@ def test_make_table_screening_fills_the_sections_a_doc_has_and_refuses_a_doc_wit
                 "ir_thirds": [0.5, 0.4, 0.3], "training_success": 1.0, "wall_clock_s": 600.0, "config": config,
                 "commit": "abc", "human_steps": 40, "evals": [], "date": f"2026-12-2{seed}"}
     (tmp_path / "runs.json").write_text(json.dumps([run(0, 0.2, {}), run(1, 0.05, {})]))
-    (tmp_path / "screening.json").write_text(json.dumps([run(0, 0.9, {"sac.bc_weight": 0.5}),
-                                                         run(1, 0.9, {"sac.bc_weight": 0.5})]))
+    (tmp_path / "screening.json").write_text(json.dumps([run(0, 0.9, {"sac.bc_weight": 1.0}),
+                                                         run(1, 0.9, {"sac.bc_weight": 1.0})]))
     doc = tmp_path / "README.md"  # the lever seeds only, as the README has them
     doc.write_text("a\n<!-- hil_serl_lever_seeds:begin -->\nOLD\n<!-- hil_serl_lever_seeds:end -->\n")
     _run("make_table.py", "--results", "runs.json", "--screening", str(doc), "--screening-results", "screening.json",
          cwd=str(tmp_path))
     text = doc.read_text()
-    assert "OLD" not in text and "| RAMInsertion | sac.bc_weight 0.5 | 0, 1 | 20 / 5 (12) | 90 / 90 (90) |" in text
+    assert "OLD" not in text and "| RAMInsertion | sac.bc_weight 1.0 | 0, 1 | 20 / 5 (12) | 90 / 90 (90) |" in text
     doc.write_text("no markers\n")
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "make_table.py"), "--results", "runs.json",
                           "--screening", str(doc), "--screening-results", "screening.json"],
