@@ -276,15 +276,19 @@ class HILTrainer:
         return collector
 
     @contextlib.contextmanager
-    def _ray_actor_deaths(self):
-        """On the ray path, a dead Ray actor becomes :class:`CollectorWorkerDied` naming the worker and the
-        checkpoint the run can resume from.
+    def _worker_deaths(self):
+        """A dead collector worker becomes :class:`CollectorWorkerDied` naming the worker and the checkpoint
+        the run can resume from (async: :meth:`_async_worker_deaths`; ray: below; sync: nothing to watch).
 
-        Ray raises ``RayActorError`` (with the actor's id) from ``ray.get`` on the dead actor's task;
+        On the ray path Ray raises ``RayActorError`` (with the actor's id) from ``ray.get`` on the dead actor's task;
         a weight push to it fails in torch.distributed's transport instead (a ``RuntimeError``), and
         then each actor is pinged (10 s each) to find the dead one; with all alive the error is
         raised as it was.
         """
+        if self.config.collection == "async":
+            with self._async_worker_deaths():
+                yield
+            return
         if self.config.collection != "ray":
             yield
             return
@@ -310,10 +314,39 @@ class HILTrainer:
             worker = f"collector worker {dead}" if dead is not None else "a collector worker"
             raise CollectorWorkerDied(
                 f"the Ray actor of {worker} died ({type(e).__name__}: {str(e).splitlines()[0]}) at {self.env_steps} "
-                "env steps; the run stops "
-                + (f"here and its latest checkpoint ({self._checkpointed_steps} env steps, {self.ckpt_dir!r}) is "
-                   "intact: --resume continues from it" if self._checkpointed_steps is not None else
-                   "here, before its first checkpoint")) from e
+                f"env steps; the run stops {self._resume_hint()}") from e
+
+    def _resume_hint(self) -> str:
+        if self._checkpointed_steps is None:
+            return "here, before its first checkpoint"
+        return (f"here and its latest checkpoint ({self._checkpointed_steps} env steps, {self.ckpt_dir!r}) is intact: "
+                "--resume continues from it")
+
+    @contextlib.contextmanager
+    def _async_worker_deaths(self):
+        """On the async path, a dead collector worker process becomes :class:`CollectorWorkerDied`.
+
+        TorchRL's ``MultiAsyncCollector`` finds the dead worker, terminates the others and raises a
+        ``RuntimeError``; on a loaded machine a terminated sibling may still be running 0.1 s later
+        and its ``Process.close()`` raises ``ValueError`` instead. Either way the run stops with the
+        dead worker's index, pid and exit code.
+        """
+        try:
+            yield
+        except (RuntimeError, ValueError) as e:
+            if isinstance(e, CollectorWorkerDied):
+                raise
+            procs = getattr(self._collector, "procs", None) or []
+            dead = []
+            for w, proc in enumerate(procs):
+                with contextlib.suppress(ValueError):  # a closed process: not the one that died
+                    if proc.exitcode not in (None, 0):
+                        dead.append(f"worker {w} (pid {proc.pid}, exit code {proc.exitcode})")
+            if not dead:
+                raise
+            raise CollectorWorkerDied(
+                f"collector {', '.join(dead)} died at {self.env_steps} env steps ({type(e).__name__}: "
+                f"{str(e).splitlines()[0]}); the run stops {self._resume_hint()}") from e
 
     def collect_episode(self) -> TensorDictBase:
         """Run one training episode; store it in the buffer and the episode log; return it.
@@ -333,7 +366,7 @@ class HILTrainer:
         """
         _ = self.collector
         if self.config.collection in ("async", "ray"):  # one whole episode of whichever worker finished one
-            with self._ray_actor_deaths():
+            with self._worker_deaths():
                 steps = next(self._iter).reshape(-1)
             w = int(steps[WORKER_KEY][0])
             episodes = [self._store_episode(steps, self._worker_episode[w])]
@@ -452,7 +485,7 @@ class HILTrainer:
                 if metrics and cfg.collection in ("async", "ray"):
                     self._updates_since_sync += int(round(cfg.utd * steps))
                     if self._updates_since_sync >= cfg.sync_every:
-                        with self._ray_actor_deaths():
+                        with self._worker_deaths():
                             self.collector.update_policy_weights_()  # the workers act with the new actor
                         self._updates_since_sync = 0
                 elif metrics and cfg.num_workers > 1:
