@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -94,6 +95,16 @@ def test_grid_runs_skips_retries_and_reports(tmp_path):
     assert "(log: runs/logs/hil_serl_Reach_seed5.log)" in bad.stderr and log.read_text().count("=== hil_serl") == 2
 
 
+def _process_tree(pid: int) -> list[int]:
+    """``pid`` and all its descendants (``pgrep -P``, recursively)."""
+    tree, frontier = [pid], [pid]
+    while frontier:
+        kids = subprocess.run(["pgrep", "-P", str(frontier.pop())], capture_output=True, text=True).stdout.split()
+        tree += [int(k) for k in kids]
+        frontier += [int(k) for k in kids]
+    return tree
+
+
 def test_grid_runner_killed_mid_grid_loses_and_repeats_nothing(tmp_path):
     pytest.importorskip("ray", reason="ray is not installed (the ray extra)")
     results = tmp_path / "runs.json"
@@ -110,7 +121,11 @@ def test_grid_runner_killed_mid_grid_loses_and_repeats_nothing(tmp_path):
     else:
         proc.kill()
         pytest.fail("the grid did not get to one recorded run and two checkpoints: " + proc.communicate()[0][-3000:])
+    tree = _process_tree(proc.pid)  # Ray's raylet and workers run in sessions of their own: kill them by pid too
     os.killpg(proc.pid, signal.SIGKILL)
+    for pid in tree:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
     proc.wait()
     [first] = load_runs(str(results))
     out = _grid(tmp_path, "--config", json.dumps({**TINY, "total_steps": 360}), seeds=("0", "1"))

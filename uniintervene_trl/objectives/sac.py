@@ -205,6 +205,7 @@ class SACLearner(nn.Module):
         >>> actor, critic = make_sac_modules(Bounded(-1.0, 1.0, (7,)), state_dim=4, hidden=(32, 32))
         >>> learner = SACLearner(actor, critic, SACConfig(batch_size=8, compile=False))
         >>> batch = lambda n: TensorDict({"observation": torch.randn(n, 4), "action": torch.rand(n, 7) * 2 - 1,
+        ...     "intervener": torch.full((n, 1), 2),  # human rows: the BC term (bc_weight 0.5) imitates them
         ...     "next": {"observation": torch.randn(n, 4), "reward": torch.zeros(n, 1),
         ...              "done": torch.zeros(n, 1, dtype=torch.bool),
         ...              "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
