@@ -183,29 +183,30 @@ def note_curve_coverage(data_dir: str, results: str) -> list[tuple[str, str, int
     return missing
 
 
+def _defaults_by_kind() -> tuple[dict, dict]:
+    """Flattened defaults of a BC run (``BCConfig``) and of a HIL run (``HILConfig``)."""
+    import dataclasses
+
+    from uniintervene_trl.objectives import BCConfig
+    from uniintervene_trl.trainers import HILConfig
+
+    return flatten_dict(dataclasses.asdict(BCConfig())), flatten_dict(HILConfig().to_dict())
+
+
 def load_current_runs(path: str) -> list[dict]:
     """The records of ``path``, each ``config`` read against today's defaults (:func:`strip_defaults`).
 
     A record that states a value which is now the default (a lever's run made before the lever
     was adopted) then reads like a run at the defaults; BC records against ``BCConfig``.
     """
-    import dataclasses
-
-    from uniintervene_trl.objectives import BCConfig
-    from uniintervene_trl.trainers import HILConfig
-
-    bc, hil = flatten_dict(dataclasses.asdict(BCConfig())), flatten_dict(HILConfig().to_dict())
+    bc, hil = _defaults_by_kind()
     return [strip_defaults(r, bc if r["method"] == "bc" else hil) for r in load_runs(path)]
 
 
 def _default_settings() -> dict:
     """Flattened defaults a filter on a config key falls back to (HIL runs: HILConfig; BC: BCConfig)."""
-    import dataclasses
-
-    from uniintervene_trl.objectives import BCConfig
-    from uniintervene_trl.trainers import HILConfig
-
-    return {**flatten_dict(dataclasses.asdict(BCConfig())), **flatten_dict(HILConfig().to_dict())}
+    bc, hil = _defaults_by_kind()
+    return {**bc, **hil}
 
 
 def variant_label(record: dict) -> str:

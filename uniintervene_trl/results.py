@@ -497,9 +497,8 @@ def rebase_default(path: str, key: str, old: Any, changed_in: str, methods: Iter
         runs = load_runs(path)
         changed = 0
         for r in runs:
-            commit = (r.get("commit") or "").removesuffix("-dirty")
-            if (methods is not None and r["method"] not in methods) or not commit or key in r["config"] \
-                    or any(h.startswith(commit) for h in after):
+            if (methods is not None and r["method"] not in methods) or not r.get("commit") or key in r["config"] \
+                    or _in_commits(r["commit"], after):
                 continue
             r["config"][key] = _jsonable(old)
             changed += 1
@@ -551,10 +550,11 @@ def move_runs(src: str, dst: str, select: Callable[[Mapping], bool]) -> int:
     with _locked(first), _locked(second):
         runs = load_runs(src)
         target = load_runs(dst) if os.path.exists(dst) else []
-        moved = [r for r in runs if select(r)]
+        chosen = [bool(select(r)) for r in runs]
+        moved = [r for r, c in zip(runs, chosen) if c]
         if moved:
             atomic_write_text(dst, json.dumps(target + moved, indent=1) + "\n")
-            atomic_write_text(src, json.dumps([r for r in runs if not select(r)], indent=1) + "\n")
+            atomic_write_text(src, json.dumps([r for r, c in zip(runs, chosen) if not c], indent=1) + "\n")
     return len(moved)
 
 
@@ -579,6 +579,12 @@ def _matches(record: Mapping, key: str, value: Any, defaults: Mapping) -> bool:
         return False
     return actual == value or (isinstance(value, (int, float)) and isinstance(actual, (int, float))
                                and not isinstance(actual, bool) and float(actual) == float(value))
+
+
+def _in_commits(commit: str, hashes: Sequence[str]) -> bool:
+    """Whether a record's short ``commit`` (``-dirty`` or not) is one of the full ``hashes``."""
+    short = commit.removesuffix("-dirty")
+    return any(h.startswith(short) for h in hashes)
 
 
 def _commits_since(since: str, cwd: str | None = None) -> list[str]:
@@ -648,8 +654,7 @@ def select_runs(runs: Sequence[Mapping], filters: Sequence[str] | Mapping[str, A
     out = [dict(r) for r in runs if all(_matches(r, k, v, defaults) for k, v in pairs)]
     if since_commit:
         allowed = _commits_since(since_commit, repo)
-        out = [r for r in out if r.get("commit") and any(
-            h.startswith(r["commit"].removesuffix("-dirty")) for h in allowed)]
+        out = [r for r in out if r.get("commit") and _in_commits(r["commit"], allowed)]
     return latest_runs(out) if latest else out
 
 

@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from ..metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
+from ..results import flatten_dict
 
 __all__ = ["METHOD_ORDER", "aggregate_records", "sac_settings", "method_label", "format_table1_runs", "settings_note",
            "format_seed_table"]
@@ -63,9 +64,7 @@ def sac_settings(record: Mapping) -> tuple:
         >>> sac_settings({"config": {"sac.bc_weight": 0.0, "agentic.recovery": "r", "demo_path": "d"}})
         (('sac.bc_weight', 0.0),)
     """
-    config = record.get("config") or {}
-    flat = {**{k: v for k, v in config.items() if not isinstance(v, Mapping)},
-            **{f"{k}.{kk}": vv for k, v in config.items() if isinstance(v, Mapping) for kk, vv in v.items()}}
+    flat = flatten_dict(record.get("config") or {})
     return tuple(sorted((k, v) for k, v in flat.items() if k.startswith("sac.")))
 
 
