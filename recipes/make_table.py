@@ -5,7 +5,7 @@
 Table 1 (SR mean over seeds, IR pooled over seeds, ours / paper per task) and the per-seed
 details of ``--seed-method`` (SR, IR by thirds, training success, best progress of failed
 evaluation episodes, wall-clock) are generated from ``--results`` (the JSON list every training
-run appends to, see ``uniintervene_trl/results.py``). The latest record per (method, task, seed)
+run appends to, see :mod:`uniintervene_trl.results`). The latest record per (method, task, seed)
 wins; ``--filter key=value`` (a record field or a flattened config key, e.g. ``sac.n_step=3``;
 repeatable) and ``--since-commit C`` select the records first.
 
