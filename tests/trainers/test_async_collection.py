@@ -134,25 +134,3 @@ def test_a_killed_collector_worker_stops_the_run_with_a_clear_error_and_an_intac
     assert "RuntimeError" in out or "died" in out.lower() or "failed" in out.lower(), out[-3000:]
     state = read_checkpoint(os.path.join(run_dir, "checkpoints", "latest"))  # intact, loadable
     assert state["counters"]["env_steps"] >= 60
-
-
-@pytest.mark.parametrize("error", [RuntimeError("worker 1 (exit code -9) failed"),
-                                   ValueError("Cannot close a process while it is still running.")])
-def test_a_dead_worker_becomes_collector_worker_died_whichever_error_torchrl_raises(error):
-    """TorchRL's faulty-process check raises RuntimeError, or ValueError when a terminated sibling is slow to exit."""
-    from types import SimpleNamespace
-
-    from uniintervene_trl.collectors.weight_sync import CollectorWorkerDied
-
-    procs = [SimpleNamespace(exitcode=None, pid=11), SimpleNamespace(exitcode=-9, pid=12)]
-    trainer = SimpleNamespace(_collector=SimpleNamespace(procs=procs), env_steps=120, _checkpointed_steps=100,
-                              ckpt_dir="run/checkpoints")
-    trainer._resume_hint = lambda: HILTrainer._resume_hint(trainer)
-    with pytest.raises(CollectorWorkerDied, match=r"worker 1 \(pid 12, exit code -9\) died at 120 env steps.*"
-                                                  r"checkpoint \(100 env steps"):
-        with HILTrainer._async_worker_deaths(trainer):
-            raise error
-    procs[1].exitcode = None  # nobody died: the error is not ours to rename
-    with pytest.raises(type(error)):
-        with HILTrainer._async_worker_deaths(trainer):
-            raise error

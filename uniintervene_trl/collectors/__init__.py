@@ -9,7 +9,11 @@ Layering: ``collectors`` builds on :mod:`uniintervene_trl.envs`, :mod:`uniinterv
   episodes, tagged as human);
 * :mod:`~uniintervene_trl.collectors.rollouts`: :func:`collect_rollouts` (the perturbed
   expert's successes and failures for the value critic), :class:`RolloutConfig`,
-  :func:`sample_plan`.
+  :func:`sample_plan`;
+* :mod:`~uniintervene_trl.collectors.workers`: the HIL trainer's collectors
+  (:func:`make_training_collector` for the sync / async / Ray paths, :class:`WorkerTag`,
+  :func:`collector_worker_deaths`), on the weight push of
+  :mod:`~uniintervene_trl.collectors.weight_sync` (:class:`CollectorWorkerDied`).
 """
 
 from __future__ import annotations
@@ -24,8 +28,11 @@ from .policies import (
     PerturbedExpertPolicy,
 )
 from .rollouts import EPISODE_MODES, EpisodeMode, RolloutConfig, collect_rollouts, sample_plan
+from .weight_sync import CollectorWorkerDied
+from .workers import WORKER_KEY, WorkerTag, collector_worker_deaths, make_training_collector
 
 __all__ = [
+    "CollectorWorkerDied",
     "EPISODE_MODES",
     "EpisodeMode",
     "ExpertPolicy",
@@ -36,7 +43,11 @@ __all__ = [
     "PerturbationKind",
     "PerturbedExpertPolicy",
     "RolloutConfig",
+    "WORKER_KEY",
+    "WorkerTag",
+    "collector_worker_deaths",
     "collect_demos",
     "collect_rollouts",
+    "make_training_collector",
     "sample_plan",
 ]

@@ -30,10 +30,10 @@ from .fa_rl import FARLConfig, train_fa_rl
 from .grid import GridResult, GridRun, grid_runs, run_grid
 from .hil import HILTrainer
 from .intervention import (
-           InterventionTrainConfig,
-           evaluate_intervention,
-           fit_normalization,
-           train_intervention,
+    InterventionTrainConfig,
+    evaluate_intervention,
+    fit_normalization,
+    train_intervention,
 )
 from .methods import AGENTIC_METHODS, AgenticConfig, agentic_config_for, build_agentic_intervention
 from .recovery import evaluate_recovery_policy, train_recovery_policy

@@ -38,7 +38,6 @@ extra env transforms (e.g. the agentic intervention) the same way.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import json
 import os
@@ -49,16 +48,19 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
-from torchrl.collectors.distributed import RayCollector
-from torchrl.data import Unbounded
-from torchrl.envs import Transform
 from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
 
 from .._keys import obs_keys
-from .._utils import atomic_dir, ray_init_kwargs
-from ..collectors.weight_sync import CollectorWorkerDied, WorkerWatchingWeightSync
+from .._utils import atomic_dir
+from ..collectors.workers import (
+    WORKER_KEY,
+    TrainingCollector,
+    WorkerTag,
+    collector_worker_deaths,
+    make_training_collector,
+    shutdown_collector,
+)
 from ..data.demos import shape_progress_rewards
 from ..data.episodes import EpisodeLog, select_transition_keys
 from ..data.nstep import nstep_transitions
@@ -69,23 +71,17 @@ from ..modules.sac import make_sac_modules
 from ..objectives.sac import SACLearner
 from .checkpoints import (
     COMPLETE_MARKER,
-    CheckpointError,
     RunFolderError,
     ensure_writable_run_dir,
     get_rng_state,
-    load_actor,
-    load_learner,
     read_checkpoint,
     set_rng_state,
 )
-from .config import METHODS, HILConfig, MethodSpec, register_method
+from .config import METHODS, HILConfig
 from .evaluation import evaluate_policy
 from .methods import route_to_demo
 
-# the configuration, the method registry, evaluation and checkpoint loading live in
-# config.py, evaluation.py and checkpoints.py; their names stay importable from here
-__all__ = ["HILConfig", "MethodSpec", "METHODS", "register_method", "HILTrainer", "evaluate_policy",
-           "CheckpointError", "load_actor", "load_learner", "active_action_dims"]
+__all__ = ["HILTrainer", "load_demos"]
 
 
 class HILTrainer:
@@ -175,7 +171,7 @@ class HILTrainer:
             with open(os.path.join(run_dir, "config.json"), "w") as f:
                 json.dump(cfg.to_dict(), f, indent=2)
         self.logger = get_logger(cfg.logger, logger_name=run_dir, experiment_name="logs")
-        self._collector: Collector | MultiSyncCollector | MultiAsyncCollector | RayCollector | None = None
+        self._collector: TrainingCollector | None = None
         self._human = None  # (HumanOperator, wrappers) of a person in the loop (HILConfig.human_device)
         self._updates_since_sync = 0  # collection="async": learner steps since the last weight push
         self._checkpointed_steps: int | None = None  # env steps of the latest checkpoint (None: none yet)
@@ -227,34 +223,17 @@ class HILTrainer:
         return self._human
 
     @property
-    def collector(self) -> Collector | MultiSyncCollector | MultiAsyncCollector | RayCollector:
+    def collector(self) -> TrainingCollector:
         if self._collector is None:
             rng = get_rng_state()
-            n = self.config.num_workers
-            if self.config.collection == "ray":
-                first = self.next_episode_index
-                self._collector = self._ray_collector([self._train_env_fn(first + w, n, worker=w) for w in range(n)])
-                self._worker_episode = [first + w for w in range(n)]
-                self.next_episode_index = first + n
-            elif self.config.collection == "async":
-                first = self.next_episode_index
-                self._collector = MultiAsyncCollector(
-                    [self._train_env_fn(first + w, n, worker=w) for w in range(n)], self.actor,
-                    frames_per_batch=self.config.worker_frames, total_frames=-1, trajs_per_batch=1, traj_format="cat",
-                    weight_sync_schemes={"policy": (sync := WorkerWatchingWeightSync())})
-                sync.watch(self._collector.procs)
-                self._worker_episode = [first + w for w in range(n)]
-                self.next_episode_index = first + n
-            elif n == 1:
-                self._collector = Collector(self._train_env_fn(self.next_episode_index)(), self.actor, frames_per_batch=1, total_frames=-1,
-                                            trajs_per_batch=1, traj_format="cat")
-            else:
-                first = self.next_episode_index
-                self._collector = MultiSyncCollector(
-                    [self._train_env_fn(first + w, n) for w in range(n)], self.actor,
-                    frames_per_batch=n * self.config.worker_frames, total_frames=-1, cat_results="stack",
-                    weight_sync_schemes={"policy": (sync := WorkerWatchingWeightSync())})
-                sync.watch(self._collector.procs)
+            cfg, n, first = self.config, self.config.num_workers, self.next_episode_index
+            tagged = cfg.collection in ("async", "ray")  # whole episodes of whichever worker finished one
+            env_fns = [self._train_env_fn(first + w, n, worker=w if tagged else None) for w in range(n)]
+            self._collector = make_training_collector(cfg.collection, env_fns, self.actor,
+                                                      worker_frames=cfg.worker_frames, ray_address=cfg.ray_address)
+            if cfg.collection == "ray":
+                self._ray_actors = list(self._collector.remote_collectors)  # it forgets them when it shuts down
+            if n > 1 or tagged:
                 self._partial = [[] for _ in range(n)]
                 self._worker_episode = [first + w for w in range(n)]
                 self.next_episode_index = first + n
@@ -263,90 +242,15 @@ class HILTrainer:
             self._pending_rng = None
         return self._collector
 
-    def _ray_collector(self, env_fns: list[Callable]) -> RayCollector:
-        """One remote ``Collector`` per env as a Ray actor (``num_cpus=1``), episodes first-ready first-served."""
-        cfg = self.config
-        collector = RayCollector(env_fns, self.actor, frames_per_batch=cfg.worker_frames,
-                                 total_frames=_UNBOUNDED_FRAMES,  # RayCollector stops at once on -1
-                                 trajs_per_batch=1, collector_kwargs={"traj_format": "cat"}, sync=False,
-                                 remote_configs={"num_cpus": 1},
-                                 ray_init_config=ray_init_kwargs(cfg.ray_address, len(env_fns)))
-        self._ray_actors = list(collector.remote_collectors)  # the collector forgets them when it shuts down
-        collector.update_policy_weights_()  # the actors start from this actor's weights
-        return collector
-
-    @contextlib.contextmanager
     def _worker_deaths(self):
-        """A dead collector worker becomes :class:`CollectorWorkerDied` naming the worker and the checkpoint
-        the run can resume from (async: :meth:`_async_worker_deaths`; ray: below; sync: nothing to watch).
+        """A dead collector worker becomes :class:`CollectorWorkerDied` naming it and the checkpoint to resume from."""
+        return collector_worker_deaths(self._collector, self.config.collection, self._stop_note, self._ray_actors)
 
-        On the ray path Ray raises ``RayActorError`` (with the actor's id) from ``ray.get`` on the dead actor's task;
-        a weight push to it fails in torch.distributed's transport instead (a ``RuntimeError``), and
-        then each actor is pinged (10 s each) to find the dead one; with all alive the error is
-        raised as it was.
-        """
-        if self.config.collection == "async":
-            with self._async_worker_deaths():
-                yield
-            return
-        if self.config.collection != "ray":
-            yield
-            return
-        import ray
-        from ray.exceptions import RayActorError
-
-        try:
-            yield
-        except (RayActorError, RuntimeError) as e:
-            ids = [a._actor_id.hex() for a in self._ray_actors]
-            if isinstance(e, RayActorError):
-                dead = ids.index(e.actor_id) if e.actor_id in ids else None
-            else:
-                dead = None
-                for w, actor in enumerate(self._ray_actors):
-                    try:
-                        ray.get(actor.__ray_ready__.remote(), timeout=10)
-                    except Exception:  # noqa: BLE001 -- dead, gone or not answering: that is the one
-                        dead = w
-                        break
-                if dead is None:
-                    raise
-            worker = f"collector worker {dead}" if dead is not None else "a collector worker"
-            raise CollectorWorkerDied(
-                f"the Ray actor of {worker} died ({type(e).__name__}: {str(e).splitlines()[0]}) at {self.env_steps} "
-                f"env steps; the run stops {self._resume_hint()}") from e
-
-    def _resume_hint(self) -> str:
+    def _stop_note(self) -> str:
         if self._checkpointed_steps is None:
-            return "here, before its first checkpoint"
-        return (f"here and its latest checkpoint ({self._checkpointed_steps} env steps, {self.ckpt_dir!r}) is intact: "
-                "--resume continues from it")
-
-    @contextlib.contextmanager
-    def _async_worker_deaths(self):
-        """On the async path, a dead collector worker process becomes :class:`CollectorWorkerDied`.
-
-        TorchRL's ``MultiAsyncCollector`` finds the dead worker, terminates the others and raises a
-        ``RuntimeError``; on a loaded machine a terminated sibling may still be running 0.1 s later
-        and its ``Process.close()`` raises ``ValueError`` instead. Either way the run stops with the
-        dead worker's index, pid and exit code.
-        """
-        try:
-            yield
-        except (RuntimeError, ValueError) as e:
-            if isinstance(e, CollectorWorkerDied):
-                raise
-            procs = getattr(self._collector, "procs", None) or []
-            dead = []
-            for w, proc in enumerate(procs):
-                with contextlib.suppress(ValueError):  # a closed process: not the one that died
-                    if proc.exitcode not in (None, 0):
-                        dead.append(f"worker {w} (pid {proc.pid}, exit code {proc.exitcode})")
-            if not dead:
-                raise
-            raise CollectorWorkerDied(
-                f"collector {', '.join(dead)} died at {self.env_steps} env steps ({type(e).__name__}: "
-                f"{str(e).splitlines()[0]}); the run stops {self._resume_hint()}") from e
+            return f"at {self.env_steps} env steps; the run stops here, before its first checkpoint"
+        return (f"at {self.env_steps} env steps; the run stops here and its latest checkpoint "
+                f"({self._checkpointed_steps} env steps, {self.ckpt_dir!r}) is intact: --resume continues from it")
 
     def collect_episode(self) -> TensorDictBase:
         """Run one training episode; store it in the buffer and the episode log; return it.
@@ -534,11 +438,7 @@ class HILTrainer:
             human[0].device.close()
         if self._collector is not None:
             collector, self._collector = self._collector, None
-            collector.shutdown()
-            # torchrl 0.14.1: MultiSyncCollector.shutdown leaves its weight-sync schemes open, and
-            # their __del__ at interpreter exit starts a queue thread and hangs the process
-            for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
-                scheme.shutdown()
+            shutdown_collector(collector)
             self._partial, self._worker_episode = [], []
 
     # --------------------------------------------------------------- checkpoints
@@ -635,34 +535,3 @@ def load_demos(path: str, obs_keys) -> TensorDictBase:
     from ..data.demos import load_demo_dataset
 
     return load_demo_dataset(path, obs_keys)
-
-
-#: the key of :class:`WorkerTag` (not stored: the episode log keeps the transition keys only)
-WORKER_KEY = "collector_worker"
-_UNBOUNDED_FRAMES = 2**62  # a collector's total_frames for a run that stops by its own step count
-
-
-class WorkerTag(Transform):
-    """Stamps a collector worker's index on every step, so the async trainer knows whose episode it got.
-
-    Args:
-        worker: the worker's index.
-    """
-
-    def __init__(self, worker: int):
-        super().__init__(in_keys=[], out_keys=[WORKER_KEY])
-        self.worker = int(worker)
-
-    def _tag(self, td: TensorDictBase) -> TensorDictBase:
-        return td.set(WORKER_KEY, torch.full((*td.batch_size, 1), self.worker, dtype=torch.int64, device=td.device))
-
-    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
-        return self._tag(next_tensordict)
-
-    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        return self._tag(tensordict_reset)
-
-    def transform_observation_spec(self, observation_spec):
-        observation_spec[WORKER_KEY] = Unbounded(shape=(*observation_spec.shape, 1), dtype=torch.int64,
-                                                 device=observation_spec.device)
-        return observation_spec
