@@ -82,6 +82,8 @@ CONFIG_FLAGS: list[tuple[str, type, str, object, tuple | None, str]] = [
      "how the actor loss reduces the critic ensemble"),
     ("--bc-weight", SACConfig, "bc_weight", float, None,
      "behaviour-cloning term of the actor loss on the human's transitions (demos, takeovers); default 0.5, 0: plain SAC"),
+    ("--bc-action", SACConfig, "bc_action", str, ("mode", "sample"),
+     "what the BC term regresses on the human's action: the policy's mode, or its sample (also narrows its noise)"),
     ("--n-step", SACConfig, "n_step", int, None, "n-step return of the critic target"),
     ("--num-critics", SACConfig, "num_qvalue_nets", int, None, "critic ensemble size (RLPD: 10)"),
     ("--num-min-qs", SACConfig, "num_min_qs", int, None,

@@ -423,3 +423,36 @@ def test_bc_term_adds_the_mode_regression_on_human_transitions_only():
         SACConfig(impl="torchrl", backup_entropy=True, actor_q_reduction="min")
     metrics = learner.update(lambda n: batch[:n])
     assert math.isfinite(metrics["loss_actor"])
+
+
+def test_bc_on_the_sample_regresses_the_reparametrized_action_and_narrows_the_scale():
+    """bc_action='sample': the term is ||a_pi - a||^2 with the actor loss's own sample, so its gradient reaches the scale."""
+    learner, actor, _ = _learner(bc_weight=2.5, bc_action="sample", alpha_init=0.5)
+    plain, *_ = _learner(alpha_init=0.5)
+    batch = _batch(32, seed=7)
+    tag = torch.zeros(32, 1, dtype=torch.long)
+    tag[:10] = 2
+    batch["intervener"] = tag
+    t = learner._tensors(batch)
+    noise_next, noise = torch.randn(32, 7), torch.randn(32, 7)
+    mask = learner._bc_mask(batch)
+    with_bc = learner.fused.losses(*t, noise_next, noise, None, mask)[1]
+    without = plain.fused.losses(*t, noise_next, noise)[1]
+    loc, scale = actor.module[0].module(t[0]["observation"])
+    sample = torch.tanh(loc + noise * scale)
+    want = 2.5 * (sample[:10] - t[2][:10]).pow(2).sum(-1).mean()
+    _close(with_bc - without, want, msg="bc term on the sample")
+    # the term's gradient moves the scale only when it regresses the sample
+    grads = {}
+    for name in ("mode", "sample"):
+        core, *_ = _learner(bc_weight=1.0, bc_action=name, alpha_init=0.5)
+        core.fused.losses(*t, noise_next, noise, None, mask)[1].backward()
+        plain_core, *_ = _learner(bc_weight=0.0, alpha_init=0.5)
+        plain_core.fused.losses(*t, noise_next, noise)[1].backward()
+        last = [p for p in core.fused.actor_net.parameters()][-1]
+        ref = [p for p in plain_core.fused.actor_net.parameters()][-1]
+        grads[name] = (last.grad - ref.grad)[7:]  # the scale half of the head's bias (loc 7, scale 7)
+    assert float(grads["mode"].abs().max()) < 1e-6 < float(grads["sample"].abs().max())
+    assert SACConfig().bc_action == "mode"
+    with pytest.raises(ValueError, match="bc_action"):
+        SACConfig(bc_action="nll")

@@ -81,6 +81,11 @@ class SACConfig:
             Tube 33 -> 70, RAM 23 -> 78, Fold 2 -> 100 %, IR lower on every task; the
             "defaults and why" table of ``docs/hil_serl.md``); 0: plain SAC (HIL-SERL, the
             paper; batches without an ``intervener`` tag need it). The fused learner only.
+        bc_action: what the BC term regresses on the human's action: the policy's mode
+            (``"mode"``, TD3+BC) or its reparametrized sample (``"sample"``: the mode's error
+            plus the policy's variance, so the term also narrows the exploration noise where the
+            human acted; issue 22: WipeWhiteboard's sampled policy keeps a pre-tanh scale of
+            about 1 on its active dimensions and fails where its mode succeeds).
         n_step: return horizon of the stored transitions (see
             :func:`~uniintervene_trl.data.nstep_transitions`). The learner bootstraps with
             ``gamma ** steps_to_next_obs`` when batches carry ``"steps_to_next_obs"`` (else
@@ -112,6 +117,7 @@ class SACConfig:
     backup_entropy: bool = False
     actor_q_reduction: Literal["mean", "min"] = "mean"
     bc_weight: float = 0.5
+    bc_action: Literal["mode", "sample"] = "mode"
     n_step: int = 1
     impl: Literal["fused", "torchrl"] = "fused"
     compile: bool = True
@@ -142,6 +148,8 @@ class SACConfig:
             raise ValueError(f"impl must be 'fused' or 'torchrl', got {self.impl!r}")
         if self.bc_weight < 0:
             raise ValueError(f"bc_weight must be >= 0, got {self.bc_weight}")
+        if self.bc_action not in ("mode", "sample"):
+            raise ValueError(f"bc_action must be 'mode' or 'sample', got {self.bc_action!r}")
         if self.impl == "torchrl" and not (self.backup_entropy and self.actor_q_reduction == "min"
                                            and not self.bc_weight):
             raise ValueError("impl='torchrl' runs TorchRL's SACLoss, which backs up the entropy, takes the "
@@ -250,7 +258,8 @@ class SACLearner(nn.Module):
         else:
             self.fused = FusedSAC(actor, critic, num_qvalue_nets=cfg.num_qvalue_nets, alpha_init=cfg.alpha_init,
                                   target_entropy=target_entropy, backup_entropy=cfg.backup_entropy,
-                                  actor_q_reduction=cfg.actor_q_reduction, bc_weight=cfg.bc_weight)
+                                  actor_q_reduction=cfg.actor_q_reduction, bc_weight=cfg.bc_weight,
+                                  bc_action=cfg.bc_action)
             self.to(self.device)
             self.optim_actor = _adam(list(self.actor.parameters()), cfg.lr, True)
             self.optim_critic = _adam(self.fused.critic_parameters(), cfg.lr, True)

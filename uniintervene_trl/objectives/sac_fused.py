@@ -244,6 +244,9 @@ class FusedSAC(nn.Module):
             ``"mean"``: HIL-SERL).
         bc_weight: weight of the behaviour-cloning term of the actor loss (:meth:`losses`,
             ``bc_mask``); 0: none.
+        bc_action: the policy's action the term regresses on the human's: ``"mode"``
+            (``tanh(loc)``, TD3+BC) or ``"sample"`` (the reparametrized sample of the actor loss,
+            so the term also shrinks the policy's noise on the human's states).
 
     Examples:
         >>> from torchrl.data import Bounded
@@ -268,6 +271,7 @@ class FusedSAC(nn.Module):
         backup_entropy: bool = False,
         actor_q_reduction: Literal["mean", "min"] = "mean",
         bc_weight: float = 0.0,
+        bc_action: Literal["mode", "sample"] = "mode",
     ):
         super().__init__()
         net, self.actor_keys, low, high = actor_parts(actor)
@@ -294,6 +298,9 @@ class FusedSAC(nn.Module):
         if bc_weight < 0:
             raise ValueError(f"bc_weight must be >= 0, got {bc_weight}")
         self.bc_weight = float(bc_weight)
+        if bc_action not in ("mode", "sample"):
+            raise ValueError(f"bc_action must be 'mode' or 'sample', got {bc_action!r}")
+        self.bc_action = bc_action
 
     # ------------------------------------------------------------------ pieces
     def critic_state(self, target: bool = False) -> dict[str, torch.Tensor]:
@@ -400,7 +407,10 @@ class FusedSAC(nn.Module):
                 ``bc_weight * sum_b m_b ||mode(pi(s_b)) - a_b||^2 / max(sum_b m_b, 1)``, the
                 policy's mode ``tanh(loc)`` regressed on the human's action (TD3+BC, Fujimoto &
                 Gu 2021, without its Q normalization; ConRFT adds such a term to its actor).
-                ``None``: no term.
+                With ``bc_action="sample"`` the reparametrized sample ``a_pi`` of the actor loss
+                takes the mode's place: ``E||a_pi - a||^2`` is the mode's squared error plus the
+                policy's variance there, so the term also narrows the noise the policy explores
+                with where the human acted. ``None``: no term.
 
         Returns:
             ``(loss_qvalue, loss_actor, loss_alpha, alpha, entropy)``; the three losses have
@@ -417,8 +427,11 @@ class FusedSAC(nn.Module):
         q_pi = q_pi.min(0)[0] if self.actor_q_reduction == "min" else q_pi.mean(0)
         loss_actor = (alpha * log_prob - q_pi).mean()
         if bc_mask is not None and self.bc_weight > 0:
-            mode = tanh_normal_rsample(loc, scale, torch.zeros_like(noise), self.low, self.high)[0]
-            bc = ((mode - action).pow(2).sum(-1) * bc_mask).sum() / bc_mask.sum().clamp_min(1.0)
+            if self.bc_action == "sample":
+                imitated = a_pi
+            else:
+                imitated = tanh_normal_rsample(loc, scale, torch.zeros_like(noise), self.low, self.high)[0]
+            bc = ((imitated - action).pow(2).sum(-1) * bc_mask).sum() / bc_mask.sum().clamp_min(1.0)
             loss_actor = loss_actor + self.bc_weight * bc
         log_prob = log_prob.detach()
         loss_alpha = (-self.log_alpha * (log_prob + self.target_entropy)).mean()
