@@ -2,6 +2,7 @@
 
     python recipes/diagnose_run.py runs/hil_serl/RAMInsertion/seed_0 --demos runs/demos
     python recipes/diagnose_run.py runs/hil_serl/*/seed_* --demos runs/demos --json runs/diagnosis.json
+    python recipes/diagnose_run.py runs/hil_serl/WipeWhiteboard/seed_0 --rollouts 10
 
 For the latest checkpoint of each run it measures, on the task's demonstrations:
 
@@ -10,6 +11,8 @@ For the latest checkpoint of each run it measures, on the task's demonstrations:
 * ``q_start`` vs ``return_start``: the critics' mean at the demos' first states against the
   demos' discounted return there (``gamma^(T-1)`` for a success at step T): overestimation;
 * ``policy_expert_gap``: mean |pi(s) - a_expert| per action dimension on demo states;
+* ``policy_scale``: the policy's mean pre-tanh scale per active action dimension on demo
+  states (what its sampled actions add to the mode);
 
 and, from the run's episode log (its last third of training):
 
@@ -17,7 +20,12 @@ and, from the run's episode log (its last third of training):
   the online buffer's human share when human steps also go online);
 * ``policy_tilt_deg``: median tilt of the tool from its reset orientation on the policy's own
   steps (what the pose limits bound);
-* ``policy_abs_action``: mean |a| per dimension on the policy's own steps.
+* ``policy_abs_action``: mean |a| per dimension on the policy's own steps;
+
+and with ``--rollouts N``, the latest actor on the N first held-out evaluation seeds without
+the operator, acting with its mode (``sr_mode``, ``length_mode``: what the evaluations measure)
+and with its sampled actions (``sr_sampled``, ``length_sampled``: how it acts in training,
+where the operator judges it).
 """
 
 from __future__ import annotations
@@ -34,7 +42,9 @@ from tensordict import TensorDict  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 
 from uniintervene_trl.data import HUMAN, POLICY, load_episodes  # noqa: E402
+from uniintervene_trl.envs import active_action_dims  # noqa: E402
 from uniintervene_trl.trainers.checkpoints import load_learner  # noqa: E402
+from uniintervene_trl.trainers.evaluation import evaluate_policy  # noqa: E402
 
 
 def _tool_axes(obs: torch.Tensor) -> torch.Tensor:
@@ -47,8 +57,8 @@ def _rounded(x: torch.Tensor) -> list[float]:
     return [round(float(v), 3) for v in x]
 
 
-def diagnose(run_dir: str, demo_dir: str) -> dict:
-    """The measurements of the module docstring for one run."""
+def diagnose(run_dir: str, demo_dir: str, rollouts: int = 0) -> dict:
+    """The measurements of the module docstring for one run (``rollouts``: episodes per action mode, 0: none)."""
     learner, cfg = load_learner(run_dir)
     torch.set_num_threads(1)
     demos = load_episodes(os.path.join(demo_dir, cfg.task))
@@ -57,7 +67,8 @@ def diagnose(run_dir: str, demo_dir: str) -> dict:
     flat = torch.cat([d.to_tensordict() for d in demos])
     obs = flat["observation"].float()
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        pi = learner.actor(TensorDict({"observation": obs}, [obs.shape[0]]))["action"]
+        out_pi = learner.actor(TensorDict({"observation": obs}, [obs.shape[0]]))
+    pi, active = out_pi["action"], list(active_action_dims(cfg.task, cfg.env_kwargs))
     q_expert = learner.q_values({"observation": obs}, flat["action"].float()).mean(0)
     q_policy = learner.q_values({"observation": obs}, pi).mean(0)
     starts = torch.stack([d["observation"][0].float() for d in demos])
@@ -66,7 +77,12 @@ def diagnose(run_dir: str, demo_dir: str) -> dict:
     out = {"run_dir": run_dir, "task": cfg.task, "seed": cfg.seed,
            "ranking": float((q_expert > q_policy).float().mean()),
            "q_start": float(q_start.mean()), "return_start": float(np.mean(ret)),
-           "policy_expert_gap": _rounded((pi - flat["action"]).abs().mean(0))}
+           "policy_expert_gap": _rounded((pi - flat["action"]).abs().mean(0)),
+           "policy_scale": _rounded(out_pi["scale"][:, active].mean(0))}
+    for mode in ("mode", "sampled") if rollouts else ():
+        res = evaluate_policy(learner.actor, cfg.task, cfg.obs_mode, episodes=rollouts, image_size=cfg.image_size,
+                              deterministic=mode == "mode", env_kwargs=cfg.env_kwargs)
+        out[f"sr_{mode}"], out[f"length_{mode}"] = res["success_rate"], res["mean_length"]
     episodes = load_episodes(run_dir)
     last = episodes[2 * len(episodes) // 3:]
     if last:
@@ -93,10 +109,12 @@ def main() -> None:
     p.add_argument("runs", nargs="+", help="run folders (with checkpoints/latest)")
     p.add_argument("--demos", default="runs/demos")
     p.add_argument("--json", default=None, help="also write the results here")
+    p.add_argument("--rollouts", type=int, default=0,
+                   help="episodes per action mode (the mode, sampled) on held-out seeds without the operator")
     args = p.parse_args()
     results = []
     for run in args.runs:
-        res = diagnose(run, args.demos)
+        res = diagnose(run, args.demos, args.rollouts)
         results.append(res)
         print(json.dumps(res))
     if args.json:

@@ -134,10 +134,15 @@ def test_demos_bc_hil_evaluate_table(workdir):
     assert {f"{ep}/cameras/scene", f"{ep}/cameras/wrist", f"{ep}/world/tcp_path", f"{ep}/world/workspace",
             f"{ep}/intervener", f"{ep}/privileged/progress"} <= set(ents)
     assert not any(e.startswith(f"/{task}/hil_serl/episode_1") for e in ents)
-    diag = json.loads(_run("diagnose_run.py", run, "--demos", "runs/demos", cwd=workdir).strip().splitlines()[-1])
+    diag = json.loads(_run("diagnose_run.py", run, "--demos", "runs/demos", "--rollouts", "1",
+                           cwd=workdir).strip().splitlines()[-1])
     assert 0.0 <= diag["ranking"] <= 1.0 and diag["task"] == task
     assert 0.0 < diag["return_start"] <= 1.0  # the 3 demos succeed: gamma^(T-1)
     assert len(diag["policy_expert_gap"]) == 7 and diag["batch_operator_share"] >= 0.25
+    from uniintervene_trl.envs import active_action_dims
+
+    assert len(diag["policy_scale"]) == len(active_action_dims(task, {})) and min(diag["policy_scale"]) > 0
+    assert {diag["sr_mode"], diag["sr_sampled"]} <= {0.0, 1.0} and diag["length_sampled"] >= 1
     readme = os.path.join(workdir, "README.md")
     with open(readme, "w") as f:
         f.write("# r\n<!-- table1:begin -->\nOLD TEXT\n<!-- table1:end -->\nmid\n"
