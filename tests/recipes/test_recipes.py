@@ -377,15 +377,21 @@ def test_make_table_fills_the_collection_and_expert_noise_sections_and_refuses_a
     noise = {"RAMInsertion@noise=0": {"episodes": 20, "success_rate": 1.0, "mean_steps": 12.0, "action_noise": 0.0},
              "RAMInsertion@noise=0.3": {"episodes": 20, "success_rate": 0.35, "mean_steps": 38.0, "action_noise": 0.3}}
     (tmp_path / "noise.json").write_text(json.dumps(noise))
+    modes = [{"task": "WipeWhiteboard", "seed": 1, "config": {"sac.bc_weight": 1.0}, "sr_mode": 1.0, "sr_sampled": 0.0,
+              "length_mode": 87.0, "length_sampled": 200.0, "policy_scale": [1.02, 0.98, 0.96], "ranking": 0.2}]
+    (tmp_path / "modes.json").write_text(json.dumps(modes))
     doc = tmp_path / "doc.md"
     doc.write_text("a\n<!-- collection:begin -->\nOLD\n<!-- collection:end -->\n"
-                   "<!-- expert_noise:begin -->\nOLD\n<!-- expert_noise:end -->\n")
+                   "<!-- expert_noise:begin -->\nOLD\n<!-- expert_noise:end -->\n"
+                   "<!-- policy_modes:begin -->\nOLD\n<!-- policy_modes:end -->\n")
     _run("make_table.py", "--results", str(tmp_path / "collection.json"), "--collection", str(doc),
          "--collection-results", str(tmp_path / "collection.json"), "--expert-noise", str(doc),
-         "--expert-noise-results", str(tmp_path / "noise.json"), cwd=str(tmp_path))
+         "--expert-noise-results", str(tmp_path / "noise.json"), "--policy-modes", str(doc),
+         "--policy-modes-results", str(tmp_path / "modes.json"), cwd=str(tmp_path))
     text = doc.read_text()
     assert "OLD" not in text and "| PickEggplant | async | 2 | 0 | 80 | 80 | 40.0 | – | 6.7 | 1.50 | abc |" in text
     assert "| RAMInsertion | 20 | 100 (12) | 35 (38) |" in text
+    assert "| WipeWhiteboard | 1 | sac.bc_weight 1.0 | 100 | 0 | 87 | 200 | 0.99 | 20 |" in text
     (tmp_path / "noise.json").write_text("[not json")
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "make_table.py"), "--results", "collection.json",
                           "--expert-noise", str(doc), "--expert-noise-results", "noise.json"],

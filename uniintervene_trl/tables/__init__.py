@@ -32,6 +32,7 @@ from .hil_serl import (
     format_collection_table,
     format_expert_noise_table,
     format_lever_seeds_table,
+    format_policy_modes_table,
     format_screening_table,
     run_levers,
 )
@@ -47,7 +48,7 @@ from .recovery import PAPER_RETRIEVAL, format_recovery_tables, recovery_target_m
 __all__ = [
     "METHOD_ORDER", "aggregate_records", "format_table1_runs", "format_seed_table", "settings_note",
     "SCREENING_SEEDS", "run_levers", "format_screening_table", "format_lever_seeds_table", "format_collection_table",
-    "format_expert_noise_table",
+    "format_expert_noise_table", "format_policy_modes_table",
     "PAPER_RETRIEVAL", "format_recovery_tables", "recovery_target_met",
     "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS", "format_agentic_table", "format_table2",
     "format_agentic_diagnosis", "format_variant_runs_table", "critic_variant_metrics",

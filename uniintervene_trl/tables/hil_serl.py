@@ -9,7 +9,7 @@ import numpy as np
 from ..metrics.protocol import TASK_ORDER
 
 __all__ = ["SCREENING_SEEDS", "run_levers", "format_screening_table", "format_lever_seeds_table", "format_collection_table",
-           "format_expert_noise_table"]
+           "format_expert_noise_table", "format_policy_modes_table"]
 
 #: issue 22's screening seeds: the seed of each task that failed at the defaults
 SCREENING_SEEDS = {"PickEggplant": 2, "TubeInsertion": 0, "RAMInsertion": 1, "WipeWhiteboard": 0, "FoldTowel": 0}
@@ -192,4 +192,32 @@ def format_expert_noise_table(summaries: Mapping[str, Mapping]) -> str:
             cells.append(f"{100 * r['success_rate']:.0f}{steps}")
         episodes = {r.get("episodes") for r in rows[task].values()}
         out.append(f"| {task} | {'/'.join(str(e) for e in sorted(episodes, key=str))} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def format_policy_modes_table(diagnoses: Sequence[Mapping]) -> str:
+    """The evaluated policy (its mode) against the one the operator watches in training (its samples), per run.
+
+    ``diagnoses`` is ``recipes/diagnose_run.py --rollouts N --json FILE``'s output: per run
+    ``task``, ``seed``, ``config`` (its non-default settings), ``sr_mode`` / ``sr_sampled`` and
+    ``length_mode`` / ``length_sampled`` on held-out seeds without the operator,
+    ``policy_scale`` (the pre-tanh scale per active dimension on the demo states) and
+    ``ranking`` (the critic's preference for the expert's action). Rows in task order, then
+    settings, then seed.
+
+    Examples:
+        >>> d = [{"task": "RAMInsertion", "seed": 1, "config": {}, "sr_mode": 1.0, "sr_sampled": 0.3,
+        ...       "length_mode": 16.9, "length_sampled": 89.9, "policy_scale": [0.23, 0.23, 0.44, 0.15], "ranking": 0.68}]
+        >>> print(format_policy_modes_table(d).splitlines()[2])
+        | RAMInsertion | 1 | defaults | 100 | 30 | 17 | 90 | 0.26 | 68 |
+    """
+    rows = sorted(diagnoses, key=lambda d: (TASK_ORDER.index(d["task"]) if d["task"] in TASK_ORDER else 99,
+                                            run_levers(d), d["seed"]))
+    out = ["| Task | seed | settings | SR, mode (%) | SR, sampled (%) | steps, mode | steps, sampled | "
+           "policy scale (mean over active dims) | critic ranks the expert's action first (%) |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for d in rows:
+        out.append(f"| {d['task']} | {d['seed']} | {run_levers(d)} | {100 * d['sr_mode']:.0f} | "
+                   f"{100 * d['sr_sampled']:.0f} | {d['length_mode']:.0f} | {d['length_sampled']:.0f} | "
+                   f"{float(np.mean(d['policy_scale'])):.2f} | {100 * d['ranking']:.0f} |")
     return "\n".join(out)
