@@ -95,15 +95,18 @@ def test_rebase_recipe_rebases_and_promotes(tmp_path, make_record):
     runs, screening = str(tmp_path / "runs.json"), str(tmp_path / "screening.json")
     append_run(runs, make_record())
     append_run(runs, make_record(method="bc", ir=None, ir_thirds=None, training_success=None))
-    bc_default = {"sac.bc_weight": 0.5, "eval_every": 10000}  # the lever's run, now at today's default
+    from uniintervene_trl.objectives import SACConfig
+
+    today = SACConfig().bc_weight
+    bc_default = {"sac.bc_weight": today, "eval_every": 10000}  # the lever's run, now at today's default
     append_run(screening, make_record(config=bc_default, commit="def5678"))
-    append_run(screening, make_record(config={"sac.bc_weight": 0.5, "utd": 2.0}, commit="def5678"))
+    append_run(screening, make_record(config={"sac.bc_weight": today, "utd": 2.0}, commit="def5678"))
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([ROOT, os.path.join(ROOT, "envs")])}
     cmd = [sys.executable, os.path.join(ROOT, "recipes", "rebase_results.py"), "--key", "sac.bc_weight",
            "--old", "0.0", "--changed-in", "HEAD", runs, screening, "--promote", screening, runs]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, cwd=ROOT).stdout
     assert "1 hil_serl record(s) at the defaults moved" in out
     assert [r["config"] for r in load_runs(runs)] == [{"sac.bc_weight": 0.0}, {}, bc_default]
-    assert [r["config"] for r in load_runs(screening)] == [{"sac.bc_weight": 0.5, "utd": 2.0}]
+    assert [r["config"] for r in load_runs(screening)] == [{"sac.bc_weight": today, "utd": 2.0}]
     bad = subprocess.run(cmd[:2] + [runs], env=env, capture_output=True, text=True)
     assert bad.returncode != 0 and "--changed-in" in bad.stderr
