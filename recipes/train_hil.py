@@ -81,7 +81,7 @@ CONFIG_FLAGS: list[tuple[str, type, str, object, tuple | None, str]] = [
     ("--actor-q-reduction", SACConfig, "actor_q_reduction", str, ("mean", "min"),
      "how the actor loss reduces the critic ensemble"),
     ("--bc-weight", SACConfig, "bc_weight", float, None,
-     "behaviour-cloning term of the actor loss on the human's transitions (demos, takeovers); default 0.5, 0: plain SAC"),
+     "behaviour-cloning term of the actor loss on the human's transitions (demos, takeovers); default 1.0, 0: plain SAC"),
     ("--bc-action", SACConfig, "bc_action", str, ("mode", "sample"),
      "what the BC term regresses on the human's action: the policy's mode, or its sample (also narrows its noise)"),
     ("--n-step", SACConfig, "n_step", int, None, "n-step return of the critic target"),

@@ -11,7 +11,7 @@ from uniintervene_trl.modules import make_sac_modules
 from uniintervene_trl.objectives import SACConfig, SACLearner
 
 SPEC = Bounded(-1.0, 1.0, (7,))
-# plain SAC on untagged batches: bc_weight=0 (the default 0.5 imitates the human-tagged rows)
+# plain SAC on untagged batches: bc_weight=0 (the default 1.0 imitates the human-tagged rows)
 IMPLS = {"fused": {"compile": False, "bc_weight": 0.0},
          "torchrl": {"impl": "torchrl", "backup_entropy": True, "actor_q_reduction": "min", "bc_weight": 0.0}}
 

@@ -412,14 +412,14 @@ def test_bc_term_adds_the_mode_regression_on_human_transitions_only():
     want = 2.5 * (torch.tanh(loc[:10]) - t[2][:10]).pow(2).sum(-1).mean()
     _close(with_bc - without, want, msg="bc term")
     assert plain._bc_mask(batch) is None  # bc_weight 0: no term, no tag needed
-    assert SACConfig().bc_weight == 0.5  # the adopted default (issue 22, docs/hil_serl.md)
+    assert SACConfig().bc_weight == 1.0  # the adopted default (issue 22, docs/hil_serl.md)
     with pytest.raises(KeyError, match="intervener"):
         learner._bc_mask(_batch(8))
     with pytest.raises(ValueError, match="bc_weight"):
         SACConfig(bc_weight=-1.0)
     with pytest.raises(ValueError, match="no behaviour-cloning term"):
         SACConfig(**{**SACLOSS_SETTINGS, "bc_weight": 1.0}, impl="torchrl")
-    with pytest.raises(ValueError, match="bc_weight=0"):  # the default (0.5) must be switched off for SACLoss
+    with pytest.raises(ValueError, match="bc_weight=0"):  # the default (1.0) must be switched off for SACLoss
         SACConfig(impl="torchrl", backup_entropy=True, actor_q_reduction="min")
     metrics = learner.update(lambda n: batch[:n])
     assert math.isfinite(metrics["loss_actor"])

@@ -76,11 +76,12 @@ class SACConfig:
             after an optional random ``critic_subsample_size`` subset, ``None`` in HIL-SERL).
         bc_weight: weight of a behaviour-cloning term of the actor loss on the batch's
             human-tagged transitions (``intervener == 2``: demos and takeovers), the policy's
-            mode regressed on the human's action (:meth:`FusedSAC.losses`, TD3+BC). 0.5: the
-            adopted default (issue 22: mean SR over 3 seeds at 30k steps Pick 68 -> 100,
-            Tube 33 -> 70, RAM 23 -> 78, Fold 2 -> 100 %, IR lower on every task; the
-            "defaults and why" table of ``docs/hil_serl.md``); 0: plain SAC (HIL-SERL, the
-            paper; batches without an ``intervener`` tag need it). The fused learner only.
+            mode regressed on the human's action (:meth:`FusedSAC.losses`, TD3+BC). 1.0: the
+            adopted default (issue 22, 3 seeds at 30k steps; 0.5 against plain SAC: mean SR Pick
+            68 -> 100, Tube 33 -> 70, RAM 23 -> 78, Wipe 0 -> 20, Fold 2 -> 100 %; 1.0 against
+            0.5: Tube 70 -> 90, RAM 78 -> 88, Wipe 20 -> 80 %, Pick and Fold at 100 on the seeds
+            run; the "defaults and why" table of ``docs/hil_serl.md``); 0: plain SAC (HIL-SERL,
+            the paper; batches without an ``intervener`` tag need it). The fused learner only.
         bc_action: what the BC term regresses on the human's action: the policy's mode
             (``"mode"``, TD3+BC) or its reparametrized sample (``"sample"``: the mode's error
             plus the policy's variance, so the term also narrows the exploration noise where the
@@ -116,7 +117,7 @@ class SACConfig:
     target_entropy: float | None = None
     backup_entropy: bool = False
     actor_q_reduction: Literal["mean", "min"] = "mean"
-    bc_weight: float = 0.5
+    bc_weight: float = 1.0
     bc_action: Literal["mode", "sample"] = "mode"
     n_step: int = 1
     impl: Literal["fused", "torchrl"] = "fused"
@@ -213,7 +214,7 @@ class SACLearner(nn.Module):
         >>> actor, critic = make_sac_modules(Bounded(-1.0, 1.0, (7,)), state_dim=4, hidden=(32, 32))
         >>> learner = SACLearner(actor, critic, SACConfig(batch_size=8, compile=False))
         >>> batch = lambda n: TensorDict({"observation": torch.randn(n, 4), "action": torch.rand(n, 7) * 2 - 1,
-        ...     "intervener": torch.full((n, 1), 2),  # human rows: the BC term (bc_weight 0.5) imitates them
+        ...     "intervener": torch.full((n, 1), 2),  # human rows: the BC term (bc_weight 1.0) imitates them
         ...     "next": {"observation": torch.randn(n, 4), "reward": torch.zeros(n, 1),
         ...              "done": torch.zeros(n, 1, dtype=torch.bool),
         ...              "terminated": torch.zeros(n, 1, dtype=torch.bool)}}, [n])
