@@ -22,7 +22,8 @@ and, from the run's episode log (its last third of training):
   steps (what the pose limits bound);
 * ``policy_abs_action``: mean |a| per dimension on the policy's own steps;
 
-``config`` gives the run's settings that differ from today's defaults; and with ``--rollouts N``, the latest actor on the N first held-out evaluation seeds without
+``run_config`` is the run's whole config (tables diff it against the defaults of their day); and with
+``--rollouts N``, the latest actor on the N first held-out evaluation seeds without
 the operator, acting with its mode (``sr_mode``, ``length_mode``: what the evaluations measure)
 and with its sampled actions (``sr_sampled``, ``length_sampled``: how it acts in training,
 where the operator judges it).
@@ -43,8 +44,6 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E4
 
 from uniintervene_trl.data import HUMAN, POLICY, load_episodes  # noqa: E402
 from uniintervene_trl.envs import active_action_dims  # noqa: E402
-from uniintervene_trl.results import config_diff  # noqa: E402
-from uniintervene_trl.trainers import HILConfig  # noqa: E402
 from uniintervene_trl.trainers.checkpoints import load_learner  # noqa: E402
 from uniintervene_trl.trainers.evaluation import evaluate_policy  # noqa: E402
 
@@ -77,8 +76,7 @@ def diagnose(run_dir: str, demo_dir: str, rollouts: int = 0) -> dict:
     q_start = learner.q_values({"observation": starts}, torch.stack([d["action"][0].float() for d in demos])).mean(0)
     ret = [cfg.sac.gamma ** (d.shape[0] - 1) if bool(d["next", "success"].any()) else 0.0 for d in demos]
     out = {"run_dir": run_dir, "task": cfg.task, "seed": cfg.seed,
-           "config": {k: v for k, v in config_diff(cfg.to_dict(), HILConfig().to_dict()).items()
-                      if k not in ("demo_path", "eval_every", "checkpoint_every", "progress_bar")},
+           "run_config": cfg.to_dict(),
            "ranking": float((q_expert > q_policy).float().mean()),
            "q_start": float(q_start.mean()), "return_start": float(np.mean(ret)),
            "policy_expert_gap": _rounded((pi - flat["action"]).abs().mean(0)),

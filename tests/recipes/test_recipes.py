@@ -377,7 +377,10 @@ def test_make_table_fills_the_collection_and_expert_noise_sections_and_refuses_a
     noise = {"RAMInsertion@noise=0": {"episodes": 20, "success_rate": 1.0, "mean_steps": 12.0, "action_noise": 0.0},
              "RAMInsertion@noise=0.3": {"episodes": 20, "success_rate": 0.35, "mean_steps": 38.0, "action_noise": 0.3}}
     (tmp_path / "noise.json").write_text(json.dumps(noise))
-    modes = [{"task": "WipeWhiteboard", "seed": 1, "config": {"sac.bc_weight": 1.0}, "sr_mode": 1.0, "sr_sampled": 0.0,
+    from uniintervene_trl.trainers import HILConfig
+
+    run_config = HILConfig(task="WipeWhiteboard", seed=1, utd=2.0).to_dict()  # read against today's defaults
+    modes = [{"task": "WipeWhiteboard", "seed": 1, "run_config": run_config, "sr_mode": 1.0, "sr_sampled": 0.0,
               "length_mode": 87.0, "length_sampled": 200.0, "policy_scale": [1.02, 0.98, 0.96], "ranking": 0.2}]
     (tmp_path / "modes.json").write_text(json.dumps(modes))
     doc = tmp_path / "doc.md"
@@ -391,7 +394,7 @@ def test_make_table_fills_the_collection_and_expert_noise_sections_and_refuses_a
     text = doc.read_text()
     assert "OLD" not in text and "| PickEggplant | async | 2 | 0 | 80 | 80 | 40.0 | – | 6.7 | 1.50 | abc |" in text
     assert "| RAMInsertion | 20 | 100 (12) | 35 (38) |" in text
-    assert "| WipeWhiteboard | 1 | sac.bc_weight 1.0 | 100 | 0 | 87 | 200 | 0.99 | 20 |" in text
+    assert "| WipeWhiteboard | 1 | utd 2.0 | 100 | 0 | 87 | 200 | 0.99 | 20 |" in text
     (tmp_path / "noise.json").write_text("[not json")
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "make_table.py"), "--results", "collection.json",
                           "--expert-noise", str(doc), "--expert-noise-results", "noise.json"],
@@ -405,14 +408,14 @@ def test_make_table_screening_fills_the_sections_a_doc_has_and_refuses_a_doc_wit
                 "ir_thirds": [0.5, 0.4, 0.3], "training_success": 1.0, "wall_clock_s": 600.0, "config": config,
                 "commit": "abc", "human_steps": 40, "evals": [], "date": f"2026-12-2{seed}"}
     (tmp_path / "runs.json").write_text(json.dumps([run(0, 0.2, {}), run(1, 0.05, {})]))
-    (tmp_path / "screening.json").write_text(json.dumps([run(0, 0.9, {"sac.bc_weight": 1.0}),
-                                                         run(1, 0.9, {"sac.bc_weight": 1.0})]))
+    (tmp_path / "screening.json").write_text(json.dumps([run(0, 0.9, {"sac.bc_weight": 2.0}),
+                                                         run(1, 0.9, {"sac.bc_weight": 2.0})]))
     doc = tmp_path / "README.md"  # the lever seeds only, as the README has them
     doc.write_text("a\n<!-- hil_serl_lever_seeds:begin -->\nOLD\n<!-- hil_serl_lever_seeds:end -->\n")
     _run("make_table.py", "--results", "runs.json", "--screening", str(doc), "--screening-results", "screening.json",
          cwd=str(tmp_path))
     text = doc.read_text()
-    assert "OLD" not in text and "| RAMInsertion | sac.bc_weight 1.0 | 0, 1 | 20 / 5 (12) | 90 / 90 (90) |" in text
+    assert "OLD" not in text and "| RAMInsertion | sac.bc_weight 2.0 | 0, 1 | 20 / 5 (12) | 90 / 90 (90) |" in text
     doc.write_text("no markers\n")
     bad = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "make_table.py"), "--results", "runs.json",
                           "--screening", str(doc), "--screening-results", "screening.json"],
