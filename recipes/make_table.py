@@ -30,6 +30,7 @@ The README figures are data too, drawn in two steps so that a clone without ``ru
 can redraw them:
 
     python recipes/make_table.py --export-figures --runs runs --figures docs/figures
+    python recipes/make_table.py --export-figures --runs runs/screen/bc10 --methods hil_serl --figures docs/figures
 
 ``--export-figures`` reads ``--runs`` (:mod:`uniintervene_trl.viz.figure_data`) and writes
 ``--figure-data`` (default ``docs/results/figure_data/``): ``learning_curves.json`` (IR and
@@ -41,7 +42,8 @@ progress bin, goal-minus-query lift). ``--figures DIR`` draws, from those JSON f
 ``DIR/learning_curves.png`` (Table 1's methods, SR and IR per task),
 ``DIR/learning_curves_ablations.png`` (every method on PickEggplant), ``DIR/value_overlays.png``,
 ``DIR/trigger_cases.png`` and ``DIR/memory_map.png``; a missing JSON skips its figure with a
-note. When ``--results`` does not exist, the figure steps still run and the tables are skipped.
+note. ``--methods`` with ``--export-figures`` (the second line) replaces only those methods'
+learning curves (a folder of one method's reruns), keeping the others'. When ``--results`` does not exist, the figure steps still run and the tables are skipped.
 
 ``--critic`` writes the value-risk critic table instead (``<runs>/value/<task>/quality.json``
 and ``<runs>/intervention/<task>/metrics.json``, see ``recipes/train_value.py`` and
@@ -97,18 +99,29 @@ FIGURE_METHODS = ("bc", "hil_serl", "fa_rl", "uniintervene")
 ABLATION_TASK = "PickEggplant"
 
 
-def export_figures(runs: str, out_dir: str) -> list[str]:
-    """Write the figure data of ``runs`` to ``out_dir/<name>.json`` (atomically); a figure whose inputs are missing is skipped."""
+def export_figures(runs: str, out_dir: str, methods: list[str] | None = None) -> list[str]:
+    """Write the figure data of ``runs`` to ``out_dir/<name>.json`` (atomically); a figure whose inputs are missing is skipped.
+
+    With ``methods``, only the learning curves of those methods are exported and merged into
+    the existing ``learning_curves.json`` (the other methods' curves are kept): a folder that
+    holds one method's reruns redraws that method alone.
+    """
     from uniintervene_trl.viz import (
         export_learning_curves,
         export_memory_map,
         export_trigger_cases,
         export_value_overlays,
+        merge_learning_curves,
     )
 
+    exports = (("learning_curves", export_learning_curves), ("value_overlays", export_value_overlays),
+               ("trigger_cases", export_trigger_cases), ("memory_map", export_memory_map))
+    source = f"recipes/make_table.py --export-figures --runs {runs}"
+    if methods:
+        exports = (("learning_curves", lambda r: export_learning_curves(r, methods=methods)),)
+        source += " --methods " + " ".join(methods)
     written = []
-    for name, fn in (("learning_curves", export_learning_curves), ("value_overlays", export_value_overlays),
-                     ("trigger_cases", export_trigger_cases), ("memory_map", export_memory_map)):
+    for name, fn in exports:
         try:
             data = fn(runs)
         except (FileNotFoundError, ValueError) as e:
@@ -118,10 +131,13 @@ def export_figures(runs: str, out_dir: str) -> list[str]:
             print(f"--export-figures: skipped {name}: nothing of it under {runs}")
             continue
         path = os.path.join(out_dir, f"{name}.json")
-        text = json.dumps({"source": f"recipes/make_table.py --export-figures --runs {runs}", **data},
-                          separators=(",", ":"))
+        data = {"source": source, **data}
+        if methods and os.path.isfile(path):
+            with open(path) as f:
+                data = merge_learning_curves(json.load(f), data)
+        text = json.dumps(data, separators=(",", ":"))
         atomic_write_text(path, text + "\n")
-        print(f"wrote {path} ({len(text) / 1024:.0f} KB)")
+        print(f"wrote {path} ({len(text) / 1024:.0f} KB)" + (f": {', '.join(methods)} replaced" if methods else ""))
         written.append(path)
     return written
 
@@ -259,7 +275,8 @@ def main() -> None:
     p.add_argument("--results", default=DEFAULT_RESULTS, help="the run records (default %(default)s)")
     p.add_argument("--runs", default="runs", help="run folders (for --curves and --critic)")
     p.add_argument("--methods", nargs="+", default=None,
-                   help="Table 1 rows and --curves methods (default: the methods in the records)")
+                   help="Table 1 rows and --curves methods (default: the methods in the records); with "
+                        "--export-figures: only these methods' learning curves, merged into the existing data")
     p.add_argument("--seed-method", default="hil_serl", help="the method of the per-seed table")
     p.add_argument("--filter", action="append", default=[], metavar="KEY=VALUE",
                    help="keep records whose field or config key equals VALUE (repeatable)")
@@ -390,7 +407,7 @@ def main() -> None:
         atomic_write_text(out, json.dumps(merged, indent=1) + "\n")
         print(f"wrote {len(merged)} variant records to {out}")
     if args.export_figures:
-        export_figures(args.runs, args.figure_data)
+        export_figures(args.runs, args.figure_data, args.methods)
     if args.figures:
         draw_figures(args.figure_data, args.figures)
     if args.figures and os.path.exists(args.results):

@@ -13,6 +13,7 @@ import pytest
 from uniintervene_trl.viz import (
     export_learning_curves,
     export_memory_map,
+    merge_learning_curves,
     plot_memory_map,
     plot_method_curves,
     plot_trigger_cases,
@@ -186,3 +187,32 @@ def test_records_without_curves(runs, tmp_path):
                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "1 record(s)" in out.stdout and "hil_serl PickEggplant seed 2" in out.stdout
+
+
+def test_export_figures_methods_merges(runs, tmp_path):
+    """--export-figures --methods M replaces M's learning curves and keeps the other methods' (folders gone)."""
+    data = tmp_path / "figure_data"
+    data.mkdir()
+    old = export_learning_curves(runs, bin_steps=1000)
+    old["methods"]["uniintervene"] = {"label": "UniIntervene", "tasks": {"PickEggplant": {"seeds": [7]}}}
+    (data / "learning_curves.json").write_text(json.dumps({"source": "old export", **old}))
+    reruns = str(tmp_path / "reruns")
+    _fake_run(reruns, "hil_serl", "PickEggplant", 5, _rows([0, 0, 0, 0]), [(400, 1.0)])
+    _fake_run(reruns, "bc", "PickEggplant", 9, final_sr=0.9)  # not asked for: left as it was
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": ROOT}
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "recipes", "make_table.py"), "--export-figures",
+                          "--runs", reruns, "--methods", "hil_serl", "--figure-data", str(data),
+                          "--results", str(tmp_path / "none.json")],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "hil_serl replaced" in out.stdout
+    assert sorted(os.listdir(data)) == ["learning_curves.json"]  # no other figure re-exported
+    merged = json.loads((data / "learning_curves.json").read_text())
+    assert merged["methods"]["hil_serl"]["tasks"]["PickEggplant"]["seeds"] == [5]
+    assert merged["methods"]["bc"]["tasks"]["PickEggplant"]["seeds"] == [0, 1]
+    assert merged["methods"]["uniintervene"]["tasks"]["PickEggplant"]["seeds"] == [7]
+    assert merged["method_sources"]["bc"] == "old export"
+    assert merged["method_sources"]["hil_serl"].endswith("--methods hil_serl")
+    bad = {**old, "bin_steps": 200}
+    with pytest.raises(ValueError, match="bin_steps"):
+        merge_learning_curves(old, bad)

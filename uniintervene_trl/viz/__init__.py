@@ -18,6 +18,7 @@ from .figure_data import (
     export_memory_map,
     export_trigger_cases,
     export_value_overlays,
+    merge_learning_curves,
 )
 from .figures import (
     plot_learning_curves,
@@ -51,6 +52,7 @@ __all__ = [
     "export_memory_map",
     "export_trigger_cases",
     "export_value_overlays",
+    "merge_learning_curves",
     "plot_learning_curves",
     "plot_memory_map",
     "plot_method_curves",

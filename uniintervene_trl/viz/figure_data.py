@@ -34,6 +34,7 @@ __all__ = [
     "export_memory_map",
     "export_trigger_cases",
     "export_value_overlays",
+    "merge_learning_curves",
     "pick_trigger_episode",
     "records_without_curves",
 ]
@@ -205,6 +206,47 @@ def export_learning_curves(runs_root: str, methods: Sequence[str] | None = None,
         if per_task:
             out["methods"][method] = {"label": METHOD_NAMES.get(method, method), "tasks": per_task}
     return out
+
+
+def merge_learning_curves(existing: dict, update: dict) -> dict:
+    """``existing`` learning-curve data with the methods of ``update`` replaced (the others kept).
+
+    For redrawing one method's curves from a folder that holds only its runs (e.g. a rerun at
+    new defaults under ``runs/screen/<name>``) without losing the other methods, whose folders
+    may be gone. Each method keeps the ``source`` it was exported by (``method_sources``).
+
+    Args:
+        existing: learning-curve data (:func:`export_learning_curves`, or its JSON with ``source``).
+        update: the new data for some methods (same ``bin_steps``), with its ``source``.
+
+    Returns:
+        A new dict: ``update``'s methods in place of ``existing``'s, tasks the union (existing's
+        order first), ``method_sources`` per method.
+
+    Raises:
+        ValueError: the two have different ``bin_steps`` (their bins would not line up).
+
+    Examples:
+        >>> old = {"bin_steps": 1000, "tasks": ["A"], "source": "x",
+        ...        "methods": {"bc": {"tasks": {}}, "hil": {"tasks": {"A": {"seeds": [0]}}}}}
+        >>> new = {"bin_steps": 1000, "tasks": ["A"], "source": "y", "methods": {"hil": {"tasks": {"A": {"seeds": [1]}}}}}
+        >>> m = merge_learning_curves(old, new)
+        >>> m["methods"]["hil"]["tasks"]["A"]["seeds"], sorted(m["methods"]), m["method_sources"]["hil"]
+        ([1], ['bc', 'hil'], 'y')
+    """
+    if existing.get("bin_steps") != update.get("bin_steps"):
+        raise ValueError(f"learning curves with bin_steps {existing.get('bin_steps')} and "
+                         f"{update.get('bin_steps')} cannot be merged (their bins do not line up)")
+    sources = dict(existing.get("method_sources") or {})
+    for method in existing.get("methods", {}):
+        sources.setdefault(method, existing.get("source"))
+    methods = dict(existing.get("methods", {}))
+    for method, data in update.get("methods", {}).items():
+        methods[method] = data
+        sources[method] = update.get("source")
+    tasks = list(existing.get("tasks") or [])
+    tasks += [t for t in update.get("tasks") or [] if t not in tasks]
+    return {**existing, "tasks": tasks, "methods": methods, "method_sources": sources}
 
 
 def records_without_curves(curves: dict, records: Sequence[dict]) -> list[tuple[str, str, int]]:
