@@ -58,6 +58,7 @@ from uniintervene_trl._keys import (  # noqa: E402
     OBSERVATION_KEY,
     RECOVERY_HEADS,
     RECOVERY_TOKENS_KEY,
+    Intervener,
 )
 from uniintervene_trl.data import RolloutDataset  # noqa: E402
 from uniintervene_trl.envs import task_frame_slice  # noqa: E402
@@ -123,12 +124,15 @@ def _select_segments(seg: TensorDict, ds: RolloutDataset, which: str, horizon: i
 
 def _expert_windows(ds: RolloutDataset, split: str, instruction: torch.Tensor, horizon: int = 8,
                     stride: int = 2) -> TensorDict:
-    """Every ``horizon``-step window (stride ``stride``) of a split whose actions carry no injected perturbation.
+    """Every ``horizon``-step window (stride ``stride``) of a split acted by the expert or the operator alone.
 
     The segment layout of :func:`~uniintervene_trl.recovery.build.recovery_segments` (``o_t``, the
     hindsight goal ``o_{t+L}`` / ``s_{t+L}``, ``action_chunk``, ``episode_id``, ``t``): the scripted
     expert's and the operator's own chunks, from wherever the episodes went (after a perturbation
-    too), not only the windows where the value rose.
+    too), not only the windows where the value rose. In a scripted rollout (``source ==
+    "collect_rollouts"``) a window is kept when none of its steps carries an injected perturbation;
+    in a HIL-SERL log (the learner's own episodes) only when the human acted every step of it: the
+    operator's takeovers from the learner's own states (DAgger's data), never the learner's actions.
     """
     rows = []
     for eid in ds.episode_ids(split):
@@ -138,6 +142,8 @@ def _expert_windows(ds: RolloutDataset, split: str, instruction: torch.Tensor, h
             continue
         obs = torch.cat([ep["observation"], ep["next", "observation"][-1:]], 0)
         clean = (ep["perturbation"].reshape(-1) == 0).numpy()
+        if ds.metas[eid].get("source") != "collect_rollouts":
+            clean &= (ep["intervener"].reshape(-1) == int(Intervener.HUMAN)).numpy()
         for t in range(0, n - horizon + 1, stride):
             if clean[t:t + horizon].all():
                 rows.append((eid, t, obs[t], obs[t + horizon], ep["action"][t:t + horizon]))

@@ -64,3 +64,29 @@ def test_memory_and_recovery_chain(tmp_path):
     assert (fast["head"], l1["head"]) == ("fast", "l1") and l1["candidates"] == fast["candidates"]
     assert l1["valid_rate"] == 1.0 and "token_accuracy" not in l1 and 0.0 <= l1["recovery_rate"] <= 1.0
     assert l1["recovery_config"]["segments"] == "expert_windows" and l1["segments_train"] > 0
+
+
+def test_expert_windows_keep_only_the_humans_steps_of_a_hil_log():
+    """A scripted rollout gives its unperturbed windows; a HIL-SERL log only windows the human acted throughout."""
+    import importlib.util
+
+    import torch
+
+    from uniintervene_trl import Intervener
+    from uniintervene_trl.data import RolloutDataset, SplitConfig
+    from uniintervene_trl.data.rollouts import _toy_episodes
+
+    spec = importlib.util.spec_from_file_location("train_recovery", os.path.join(ROOT, "recipes", "train_recovery.py"))
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    eps, metas = _toy_episodes([20, 20], [True, True])
+    eps[0]["perturbation"] = torch.zeros(20, 1, dtype=torch.int64)
+    eps[0]["perturbation"][4:6] = 1  # an injected perturbation at steps 4-5
+    metas[0]["source"] = "collect_rollouts"
+    eps[1]["intervener"][10:20] = int(Intervener.HUMAN)  # the operator took over at step 10 of the learner's episode
+    ds = RolloutDataset.from_episodes(eps, metas, SplitConfig(method="permutation", fractions=(1.0, 0.0, 0.0)))
+    seg = recipe._expert_windows(ds, "train", torch.zeros(1, 4), horizon=8, stride=1)
+    starts = {int(e): sorted(int(t) for t, i in zip(seg["t"], seg["episode_id"]) if int(i) == int(e))
+              for e in seg["episode_id"].unique()}
+    assert starts[0] == list(range(6, 13))  # windows clear of steps 4-5, from either end of the 20 steps
+    assert starts[1] == list(range(10, 13))  # the human's steps 10-19 only, never the learner's
