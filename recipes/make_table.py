@@ -240,6 +240,9 @@ def variant_label(record: dict) -> str:
         parts.append(f"{c['weighting']} (beta {c.get('awr_beta')})")
     if c.get("execute_steps") not in (None, 8):
         parts.append(f"re-decoded every {c['execute_steps']} steps")
+    hil = (record.get("prior_episodes") or {}).get("hil_logs", 0)
+    if hil:
+        parts.append(f"memory + {hil} HIL-SERL log episodes")
     return ", ".join(parts)
 
 

@@ -122,6 +122,12 @@ def _select_segments(seg: TensorDict, ds: RolloutDataset, which: str, horizon: i
     return seg[mask]
 
 
+def prior_episode_counts(metas: list[dict]) -> dict[str, int]:
+    """How many of the memory's prior episodes are scripted rollouts and how many HIL-SERL log episodes."""
+    scripted = sum(m.get("source") == "collect_rollouts" for m in metas)
+    return {"scripted": scripted, "hil_logs": len(metas) - scripted}
+
+
 def _expert_windows(ds: RolloutDataset, split: str, instruction: torch.Tensor, horizon: int = 8,
                     stride: int = 2) -> TensorDict:
     """Every ``horizon``-step window (stride ``stride``) of a split acted by the expert or the operator alone.
@@ -370,7 +376,8 @@ def main() -> None:
                 "epochs", "lr", "max_len", "vocab_size", "dropout", "goal_source", "chunks", "min_rise", "head",
                 "head_hidden", "flow_steps", "unconstrained", "states", "seed", "segments", "weighting",
                 "awr_beta", "window_stride", "goal_frame", "execute_steps")},
-            "memory": os.path.normpath(args.memory), "commit": git_commit(),
+            "memory": os.path.normpath(args.memory), "prior_episodes": prior_episode_counts(ds.metas),
+            "commit": git_commit(),
         }, head=args.head)
 
 

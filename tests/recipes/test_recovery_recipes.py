@@ -64,6 +64,7 @@ def test_memory_and_recovery_chain(tmp_path):
     assert (fast["head"], l1["head"]) == ("fast", "l1") and l1["candidates"] == fast["candidates"]
     assert l1["valid_rate"] == 1.0 and "token_accuracy" not in l1 and 0.0 <= l1["recovery_rate"] <= 1.0
     assert l1["recovery_config"]["segments"] == "expert_windows" and l1["segments_train"] > 0
+    assert l1["prior_episodes"] == {"scripted": 16, "hil_logs": 0}
 
 
 def test_expert_windows_keep_only_the_humans_steps_of_a_hil_log():
@@ -90,3 +91,17 @@ def test_expert_windows_keep_only_the_humans_steps_of_a_hil_log():
               for e in seg["episode_id"].unique()}
     assert starts[0] == list(range(6, 13))  # windows clear of steps 4-5, from either end of the 20 steps
     assert starts[1] == list(range(10, 13))  # the human's steps 10-19 only, never the learner's
+
+
+def test_recovery_variant_label_names_a_memory_with_hil_logs():
+    """make_table's variant label says when the memory held HIL-SERL log episodes beside the scripted rollouts."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_table", os.path.join(ROOT, "recipes", "make_table.py"))
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    cfg = {"recovery_config": {"segments": "expert_windows", "window_stride": 1, "goal_source": "retrieved"}}
+    assert recipe.variant_label(cfg) == "segments expert_windows (stride 1), goal retrieved"
+    assert recipe.variant_label({**cfg, "prior_episodes": {"scripted": 400, "hil_logs": 0}}) == recipe.variant_label(cfg)
+    assert recipe.variant_label({**cfg, "prior_episodes": {"scripted": 400, "hil_logs": 12}}).endswith(
+        "memory + 12 HIL-SERL log episodes")
