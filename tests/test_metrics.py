@@ -225,6 +225,14 @@ def test_variant_runs_sit_beside_the_protocol_rows_of_their_seed():
                     "HIL-SERL + UniIntervene: agentic.recovery runs/x/{task}"]  # seed 1 is not this variant's
     last = [c.strip() for c in format_variant_runs_table([variant], protocol).splitlines()[-1].split("|")]
     assert last[4:7] == ["60", "30.0", "0.75"]  # IR 0.3 / HIL-SERL's 0.4 on the same seed
+    # a protocol row run at other SAC settings is paired with the baseline run at ITS settings, not the variant's
+    old_sac = {"sac.bc_weight": 0.0}
+    history = [_rec("hil_serl", "PickEggplant", 0, 0.5, ir=0.5, steps=100, config=old_sac),
+               _rec("uniintervene", "PickEggplant", 0, 0.7, ir=0.45, steps=100, config=old_sac), protocol[0]]
+    ratios = {line.split("|")[3].strip(): line.split("|")[6].strip()
+              for line in format_variant_runs_table([variant], history).splitlines()[2:]}
+    assert ratios == {"HIL-SERL: protocol": "1.00", "HIL-SERL + UniIntervene (sac.bc_weight 0.0): protocol": "0.90",
+                      "HIL-SERL + UniIntervene: agentic.recovery runs/x/{task}": "0.75"}
     diag = {"method": "uniintervene", "task": "PickEggplant", "seeds": 1, "steps": 100, "human_steps": 30,
             "takeovers": 4, "after_recovery": 3, "without_recovery": 1, "human_after_recovery": 20,
             "agentic_runs": 5, "aborted": 1, "followed": 1, "held": 3, "unneeded": 0, "variant": "l1 head",

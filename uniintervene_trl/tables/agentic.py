@@ -20,8 +20,9 @@ def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mappin
 
     One row per variant run (its non-default settings in words, :func:`run_levers`), then the
     latest protocol record of the same method, task and seed from ``runs`` and of the baseline
-    (HIL-SERL) on that seed: SR, IR, IR / IR(baseline, same seed), triggers per episode and the
-    online recovery rate. The variants are kept in their own results file so they never replace
+    (HIL-SERL) on that seed: SR, IR, IR / IR(baseline, same seed and SAC settings: each row
+    against the baseline run at its own settings, ``--`` where there is none), triggers per
+    episode and the online recovery rate. The variants are kept in their own results file so they never replace
     the protocol's rows.
 
     Examples:
@@ -55,8 +56,9 @@ def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mappin
         proto = latest.get((v["method"], v["task"], v["seed"]))
         for ref in (base, proto):
             if ref is not None and id(ref) not in shown:
-                shown.add(id(ref))
-                out.append(row(ref, f"{method_label(ref['method'], [ref])}: protocol", base))
+                shown.add(id(ref))  # a protocol row's ratio is against the baseline at ITS SAC settings
+                own = same.get((baseline, ref["task"], ref["seed"], sac_settings(ref)))
+                out.append(row(ref, f"{method_label(ref['method'], [ref])}: protocol", own))
         out.append(row(v, f"{METHOD_NAMES.get(v['method'], v['method'])}: {run_levers(v)}", base))
     return "\n".join(out)
 
