@@ -28,6 +28,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from uniintervene_trl import Intervener  # noqa: E402
 from uniintervene_trl.data.episodes import load_episodes  # noqa: E402
 from uniintervene_trl.metrics import TASK_ORDER, takeover_sources, trigger_delays  # noqa: E402
 from uniintervene_trl.results import atomic_write_text  # noqa: E402
@@ -71,6 +72,7 @@ def diagnose(run_dirs: list[str], horizon: int = 20) -> dict:
             for k, v in c.items():
                 total[k] = total.get(k, 0) + v
             total["steps"] = total.get("steps", 0) + ep.shape[0]
+            total["agentic_steps"] = total.get("agentic_steps", 0) + sum(w == int(Intervener.AGENT) for w in who)
             d = trigger_delays(who, progress)
             delays += d["delays"]
             missed += d["missed"]

@@ -225,12 +225,16 @@ def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
         ...        "takeovers": 4, "after_recovery": 3, "without_recovery": 1, "human_after_recovery": 30,
         ...        "agentic_runs": 5, "aborted": 2, "followed": 1, "held": 2, "unneeded": 1}
         >>> format_agentic_diagnosis([row]).splitlines()[2]
-        '| PickEggplant | HIL-SERL + UniIntervene | 1 | 40.0 | 4 | 3 (75%) | 1 | 5 | 2 | 1 | 2 | 1 | -- | -- | -- |'
+        '| PickEggplant | HIL-SERL + UniIntervene | 1 | 40.0 | -- | 4 | 3 (75%) | 1 | 5 | 2 | 1 | 2 | 1 | -- | -- | -- |'
+        >>> format_agentic_diagnosis([{**row, "agentic_steps": 20}]).splitlines()[2].split(" | ")[4]
+        '40 / 20 / 40'
 
-    A row's ``variant`` (``diagnose_agentic.py --variant``) follows its method's name; the trigger
-    delay columns (issue 21 item 4) show ``--`` for rows diagnosed before they existed.
+    A row's ``variant`` (``diagnose_agentic.py --variant``) follows its method's name; the step
+    shares (who acted: the policy, the agentic recovery, the human) and the trigger delay columns
+    (issue 21 item 4) show ``--`` for rows diagnosed before they existed.
     """
-    head = ("| Task | method | seeds | IR (%) | takeovers | after an agentic run | with none before | agentic runs "
+    head = ("| Task | method | seeds | IR (%) | steps: policy / agentic / human (%) | takeovers | after an agentic run "
+            "| with none before | agentic runs "
             "| aborted by the human | takeover within 20 steps | held | began while progress rose "
             "| memory top-1 held / followed | trigger delay (median steps) | stalls a takeover ended first |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -243,9 +247,12 @@ def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
         delay = r.get("trigger_delay_median")
         stalls = r.get("stalls_triggered")
         name = METHOD_NAMES.get(r["method"], r["method"]) + (f" ({r['variant']})" if r.get("variant") else "")
+        n, agentic = max(r["steps"], 1), r.get("agentic_steps")
+        shares = ("--" if agentic is None else
+                  f"{100 * (n - agentic - r['human_steps']) / n:.0f} / {100 * agentic / n:.0f} / {100 * r['human_steps'] / n:.0f}")
         lines.append("| " + " | ".join([
             r["task"], name, str(r["seeds"]),
-            f"{100 * r['human_steps'] / max(r['steps'], 1):.1f}", str(r["takeovers"]),
+            f"{100 * r['human_steps'] / n:.1f}", shares, str(r["takeovers"]),
             f"{r['after_recovery']} ({100 * r['after_recovery'] / t:.0f}%)", str(r["without_recovery"]),
             str(r["agentic_runs"]), str(r["aborted"]), str(r["followed"]), str(r["held"]), str(r["unneeded"]), sim,
             "--" if delay is None else f"{delay:.0f}",
