@@ -60,6 +60,7 @@ from uniintervene_trl._keys import (  # noqa: E402
     RECOVERY_TOKENS_KEY,
     Intervener,
 )
+from uniintervene_trl.collectors import ROLLOUT_SOURCE  # noqa: E402
 from uniintervene_trl.data import RolloutDataset  # noqa: E402
 from uniintervene_trl.envs import task_frame_slice  # noqa: E402
 from uniintervene_trl.modules.recovery import (  # noqa: E402
@@ -124,7 +125,7 @@ def _select_segments(seg: TensorDict, ds: RolloutDataset, which: str, horizon: i
 
 def prior_episode_counts(metas: list[dict]) -> dict[str, int]:
     """How many of the memory's prior episodes are scripted rollouts and how many HIL-SERL log episodes."""
-    scripted = sum(m.get("source") == "collect_rollouts" for m in metas)
+    scripted = sum(m.get("source") == ROLLOUT_SOURCE for m in metas)
     return {"scripted": scripted, "hil_logs": len(metas) - scripted}
 
 
@@ -136,7 +137,7 @@ def _expert_windows(ds: RolloutDataset, split: str, instruction: torch.Tensor, h
     hindsight goal ``o_{t+L}`` / ``s_{t+L}``, ``action_chunk``, ``episode_id``, ``t``): the scripted
     expert's and the operator's own chunks, from wherever the episodes went (after a perturbation
     too), not only the windows where the value rose. In a scripted rollout (``source ==
-    "collect_rollouts"``) a window is kept when none of its steps carries an injected perturbation;
+    ROLLOUT_SOURCE``) a window is kept when none of its steps carries an injected perturbation;
     in a HIL-SERL log (the learner's own episodes) only when the human acted every step of it: the
     operator's takeovers from the learner's own states (DAgger's data), never the learner's actions.
     """
@@ -148,7 +149,7 @@ def _expert_windows(ds: RolloutDataset, split: str, instruction: torch.Tensor, h
             continue
         obs = torch.cat([ep["observation"], ep["next", "observation"][-1:]], 0)
         clean = (ep["perturbation"].reshape(-1) == 0).numpy()
-        if ds.metas[eid].get("source") != "collect_rollouts":
+        if ds.metas[eid].get("source") != ROLLOUT_SOURCE:
             clean &= (ep["intervener"].reshape(-1) == int(Intervener.HUMAN)).numpy()
         for t in range(0, n - horizon + 1, stride):
             if clean[t:t + horizon].all():

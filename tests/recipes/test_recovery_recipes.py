@@ -74,6 +74,7 @@ def test_expert_windows_keep_only_the_humans_steps_of_a_hil_log():
     import torch
 
     from uniintervene_trl import Intervener
+    from uniintervene_trl.collectors import ROLLOUT_SOURCE
     from uniintervene_trl.data import RolloutDataset, SplitConfig
     from uniintervene_trl.data.rollouts import _toy_episodes
 
@@ -83,7 +84,7 @@ def test_expert_windows_keep_only_the_humans_steps_of_a_hil_log():
     eps, metas = _toy_episodes([20, 20], [True, True])
     eps[0]["perturbation"] = torch.zeros(20, 1, dtype=torch.int64)
     eps[0]["perturbation"][4:6] = 1  # an injected perturbation at steps 4-5
-    metas[0]["source"] = "collect_rollouts"
+    metas[0]["source"] = ROLLOUT_SOURCE
     eps[1]["intervener"][10:20] = int(Intervener.HUMAN)  # the operator took over at step 10 of the learner's episode
     ds = RolloutDataset.from_episodes(eps, metas, SplitConfig(method="permutation", fractions=(1.0, 0.0, 0.0)))
     seg = recipe._expert_windows(ds, "train", torch.zeros(1, 4), horizon=8, stride=1)

@@ -46,7 +46,11 @@ def test_async_collection_stores_whole_episodes_of_both_workers_at_the_configure
                     sac=SACConfig(batch_size=16), **TINY)
     summary = HILTrainer(cfg, str(tmp_path / "run")).train()
     index = _whole_log(str(tmp_path / "run"), summary["env_steps"])
-    assert summary["achieved_utd"] == pytest.approx(1.0, abs=0.01)
+    # utd learner steps per stored env step once training starts: after each episode that brings the
+    # counter to training_starts or past it (which worker finishes first, and so that count, is timing)
+    learned = sum(e["length"] for e in index if e["env_step"] >= cfg.training_starts)
+    assert 0 < learned <= summary["env_steps"] and summary["learner_updates"] == learned
+    assert summary["achieved_utd"] == pytest.approx(learned / summary["env_steps"])
     by_worker = {w: [e["episode_index"] for e in index if e["episode_index"] % 2 == w] for w in (0, 1)}
     assert by_worker[0] and by_worker[1]  # both workers' episodes came back
     for w, indices in by_worker.items():  # each worker's episodes in its order: w, w + 2, ...

@@ -62,8 +62,11 @@ def test_ray_collection_survives_a_killed_actor_and_resumes_with_whole_episodes(
     assert 100 <= ckpt["counters"]["env_steps"] < 300
     summary = HILTrainer(HILConfig(total_steps=300, checkpoint_every=100, utd=1.0, **TINY), run_dir,
                          resume=True).train()
-    assert summary["achieved_utd"] == pytest.approx(1.0, abs=0.01)
     index = _index(run_dir)
+    # utd learner steps per stored env step after each episode at or past training_starts (timing decides
+    # which actor's episode comes first, and so how many steps come before the learner starts)
+    learned = sum(e["length"] for e in index if e["env_step"] >= TINY["training_starts"])
+    assert 0 < learned <= summary["env_steps"] and summary["learner_updates"] == learned
     eps = load_episodes(run_dir)
     assert [e["episode"] for e in index] == list(range(len(index))) and len(eps) == len(index)
     assert len({e["episode_index"] for e in index}) == len(index)  # no episode (seed) twice

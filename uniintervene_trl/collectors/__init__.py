@@ -27,7 +27,14 @@ from .policies import (
     PerturbationKind,
     PerturbedExpertPolicy,
 )
-from .rollouts import EPISODE_MODES, EpisodeMode, RolloutConfig, collect_rollouts, sample_plan
+from .rollouts import (
+    EPISODE_MODES,
+    ROLLOUT_SOURCE,
+    EpisodeMode,
+    RolloutConfig,
+    collect_rollouts,
+    sample_plan,
+)
 from .weight_sync import CollectorWorkerDied
 from .workers import WORKER_KEY, WorkerTag, collector_worker_deaths, make_training_collector
 
@@ -42,6 +49,7 @@ __all__ = [
     "PerturbationConfig",
     "PerturbationKind",
     "PerturbedExpertPolicy",
+    "ROLLOUT_SOURCE",
     "RolloutConfig",
     "WORKER_KEY",
     "WorkerTag",

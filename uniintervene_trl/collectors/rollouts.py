@@ -41,12 +41,13 @@ from .policies import PerturbationConfig, PerturbedExpertPolicy, _check_probs, _
 if TYPE_CHECKING:
     from ur7e_envs.operator import OperatorConfig
 
-__all__ = ["EPISODE_MODES", "EpisodeMode", "RolloutConfig", "collect_rollouts", "sample_plan"]
+__all__ = ["EPISODE_MODES", "ROLLOUT_SOURCE", "EpisodeMode", "RolloutConfig", "collect_rollouts", "sample_plan"]
 
 logger = logging.getLogger(__name__)
 
 EpisodeMode = Literal["clean", "transient", "persistent", "corrected"]
 EPISODE_MODES: tuple[str, ...] = ("clean", "transient", "persistent", "corrected")
+ROLLOUT_SOURCE = "collect_rollouts"  # the "source" of every episode this module logs (HIL-SERL logs carry none)
 
 
 @dataclass(frozen=True)
@@ -220,7 +221,7 @@ def collect_rollouts(
                     "human_steps": int((who == HUMAN).sum()), "agent_steps": int((who == AGENT).sum()),
                     "length": int(episode.shape[0]), "mode": mode, "perturbations": record,
                     "perturbed_steps": int(episode[PERTURBATION_KEY].ne(0).sum()),
-                    "source": "collect_rollouts"}
+                    "source": ROLLOUT_SOURCE}
             if log is not None:
                 log.append(episode, meta)
             episodes.append(episode)
