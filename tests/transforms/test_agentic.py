@@ -155,6 +155,42 @@ def test_rechunk_threshold_gives_a_stall_back_to_back_chunks():
     assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0]
 
 
+def test_hold_chunks_runs_one_intervention_to_its_limit_or_until_the_value_rose():
+    # the trigger fires once (0.6, then 0.4 < tau): the intervention holds 3 chunks back-to-back, unscored
+    t = AgenticIntervention(lambda td: torch.zeros(*td.batch_size, 1), _scores(0.6, 0.4), chunk_module(),
+                            hold_chunks=3)
+    td = scripted_env(transform=t).rollout(30, policy)
+    assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0, 8, 16]
+    assert col(td, "intervener")[:25] == [1] * 24 + [0]
+    score = td["next", "intervention_score"].squeeze(-1)
+    assert score[0] == 0.6 and torch.isnan(score[1:24]).all() and not torch.isnan(score[24:]).any()  # re-scored after
+
+    class Rising:
+        """V = 0, 1, 2, ... on successive calls."""
+
+        calls = 0
+
+        def __call__(self, td):
+            self.calls += 1
+            return torch.full((*td.batch_size, 1), float(self.calls))
+
+    # V rises by 1 per step: past hold_rise 5 after the first chunk, so the intervention hands back
+    t = AgenticIntervention(Rising(), _scores(0.6, 0.4), chunk_module(), hold_chunks=3, hold_rise=5.0)
+    td = scripted_env(transform=t).rollout(30, policy)
+    assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0]
+    t = AgenticIntervention(Rising(), _scores(0.6, 0.4), chunk_module(), hold_chunks=3, hold_rise=12.0)
+    td = scripted_env(transform=t).rollout(30, policy)
+    assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0, 8]
+    # a human takeover ends the intervention: no held chunk after it
+    t = AgenticIntervention(lambda td: torch.zeros(*td.batch_size, 1), _scores(0.6, 0.4), chunk_module(),
+                            hold_chunks=3)
+    td = scripted_env(human_steps=(10,), transform=t).rollout(30, policy)
+    assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0, 8]
+    for bad in ({"hold_chunks": 0}, {"hold_rise": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            AgenticIntervention(obs_value, score_module(0.4), chunk_module(), **bad)
+
+
 def test_stall_threshold_fires_sooner_only_while_the_value_stalls():
     class Rising:
         """V = 0, 1, 2, ... on successive calls: never a stall once the window has filled."""

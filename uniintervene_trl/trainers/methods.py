@@ -76,6 +76,9 @@ class AgenticConfig:
         stall_threshold: ``tau`` inside a value stall (``None``: ``threshold``).
         stall_window: steps of the stall trend (``V_t - V_{t - w}``; the critic's window is 8).
         stall_min_rise: the value rise below which the env is in a stall.
+        hold_chunks: the most chunks one intervention runs back-to-back (1: the paper's one chunk).
+        hold_rise: hand back once the proxy value rose this far above its value at the trigger
+            (``None``: run all ``hold_chunks``).
         suppress_after_human: do not score on the step after a human step.
         agent_to_demo: agentic steps also go to the demo buffer.
         kind: ``"uniintervene"`` or ``"fa_rl"`` (which components are loaded).
@@ -104,6 +107,8 @@ class AgenticConfig:
     stall_threshold: float | None = None
     stall_window: int = 4
     stall_min_rise: float = 0.02
+    hold_chunks: int = 1
+    hold_rise: float | None = None
     suppress_after_human: bool = True
     agent_to_demo: bool = False
     kind: Literal["uniintervene", "fa_rl"] = "uniintervene"
@@ -267,6 +272,7 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
                                                   "recipes/train_fa_rl.py"))
         return AgenticIntervention(value, predictor, recovery, None, threshold=config.threshold,
                                    chunk_size=config.chunk_size, cooldown=config.cooldown,
+                                   hold_chunks=config.hold_chunks, hold_rise=config.hold_rise,
                                    suppress_after_human=config.suppress_after_human,
                                    previous_observation_key="previous_observation")
     from ..modules.intervention import load_intervention, make_intervention_module
@@ -298,6 +304,7 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
                                     rechunk_threshold=config.rechunk_threshold,
                                     stall_threshold=config.stall_threshold, stall_window=config.stall_window,
                                     stall_min_rise=config.stall_min_rise,
+                                    hold_chunks=config.hold_chunks, hold_rise=config.hold_rise,
                                     suppress_after_human=config.suppress_after_human,
                                     record_keys=("trigger_score", "risk"))
     if isinstance(actor, ExpertChunk):

@@ -9,7 +9,10 @@
    ``s_int >= tau`` it retrieves a goal from the recovery memory, decodes an ``H x A``
    chunk with the recovery actor and executes its first action;
 3. inside a chunk, executes the chunk's next action open-loop (the trigger is not
-   re-checked, paper P); ``cooldown`` idle steps follow a chunk (default 0, paper U);
+   re-checked, paper P); ``cooldown`` idle steps follow a chunk (default 0, paper U); with
+   ``hold_chunks > 1`` an intervention holds control like the operator does: when a chunk ends
+   by itself it decodes the next one at once (a fresh goal from the new state), until
+   ``hold_chunks`` chunks ran or the value rose ``hold_rise`` above its value at the trigger;
 4. after the base step, decides who acted, **human > agentic > policy**: the Gym
    operator wrapper reports ``intervener`` 0 (policy) or 2 (human, it executed its own
    action); the transform turns 0 into :attr:`~ur7e_envs.types.Intervener.AGENT` (1) where it
@@ -26,7 +29,8 @@ Keys written (per transition, under ``"next"``; ``step_mdp`` carries them to the
   the env ran; the operator wrapper's report is kept where it has one);
 * ``intervention_score`` ``[*B, 1]``: ``s_int`` of the step (NaN where it was not scored:
   inside a chunk, in cooldown, right after a human step, at reset);
-* ``agentic_fired`` ``[*B, 1]`` bool: the trigger fired on this step (a chunk started);
+* ``agentic_fired`` ``[*B, 1]`` bool: a chunk started on this step (the trigger fired, or a
+  held intervention decoded its next chunk);
 * ``("recovery_goal", "index")`` ``[*B, 1]`` int64: the memory entry of the chunk the
   transform proposed on this step, -1 when none;
 * ``value`` ``[*B, 1]``: ``V(o_{t+1})`` (and ``V(o_0)`` at reset), so the root ``value``
@@ -166,6 +170,12 @@ class AgenticIntervention(Transform):
         stall_window: the steps the stall trend looks back (``<= history_len``; shorter than the
             critic's window reacts sooner).
         stall_min_rise: the value rise over ``stall_window`` below which the env is in a stall.
+        hold_chunks: the most chunks one intervention runs back-to-back (1: the paper's single
+            chunk per trigger). The operator holds control until progress rose ``recover_delta``;
+            an 8-step chunk that only brings the arm back hands a policy that cannot yet grasp the
+            same stall again (measured: docs/online.md).
+        hold_rise: the intervention hands back early once ``V`` rose this far above ``V`` at the
+            trigger (``None``: it runs all ``hold_chunks``). The trigger is not re-scored while it holds.
         suppress_after_human: do not score on the step right after a human step (the
             operator is most likely still in control; an agentic chunk would be aborted).
         write_executed_action: overwrite the root ``action`` in place with the executed one.
@@ -213,6 +223,8 @@ class AgenticIntervention(Transform):
         stall_threshold: float | None = None,
         stall_window: int = 4,
         stall_min_rise: float = 0.02,
+        hold_chunks: int = 1,
+        hold_rise: float | None = None,
         suppress_after_human: bool = True,
         write_executed_action: bool = True,
         previous_observation_key: NestedKey | None = None,
@@ -229,6 +241,10 @@ class AgenticIntervention(Transform):
         super().__init__(in_keys=[], out_keys=[])
         if chunk_size < 1 or history_len < 1 or cooldown < 0:
             raise ValueError("chunk_size and history_len must be >= 1 and cooldown >= 0")
+        if hold_chunks < 1:
+            raise ValueError(f"hold_chunks must be >= 1, got {hold_chunks}")
+        if hold_rise is not None and hold_rise <= 0:
+            raise ValueError(f"hold_rise must be > 0 or None, got {hold_rise}")
         self.value_fn = _as_value_fn(value)
         self.intervention = intervention
         self.recovery = recovery
@@ -244,6 +260,8 @@ class AgenticIntervention(Transform):
         self.rechunk_threshold = None if rechunk_threshold is None else float(rechunk_threshold)
         self.stall_threshold = None if stall_threshold is None else float(stall_threshold)
         self.stall_window, self.stall_min_rise = int(stall_window), float(stall_min_rise)
+        self.hold_chunks = int(hold_chunks)
+        self.hold_rise = None if hold_rise is None else float(hold_rise)
         self.suppress_after_human = bool(suppress_after_human)
         self.write_executed_action = bool(write_executed_action)
         self.score_key, self.value_key, self.fired_key = score_key, value_key, fired_key
@@ -256,7 +274,7 @@ class AgenticIntervention(Transform):
         self.previous_observation_key = previous_observation_key
         # per-env state, flat over the env batch ([N] with N = batch numel, 1 for batch [])
         for name in ("_hist", "_lo", "_hi", "_chunk", "_cursor", "_cool", "_goal", "_last_human", "_prev_obs",
-                     "_after_chunk"):
+                     "_after_chunk", "_hold_left", "_hold_from"):
             self.register_buffer(name, None, persistent=False)
         self._pending: dict[str, torch.Tensor] | None = None
         self._root_action: torch.Tensor | None = None
@@ -296,6 +314,8 @@ class AgenticIntervention(Transform):
         self._goal = torch.full((n,), -1, dtype=torch.long, device=device)
         self._last_human = torch.zeros(n, dtype=torch.bool, device=device)
         self._after_chunk = torch.zeros(n, dtype=torch.bool, device=device)  # a chunk ended by itself last step
+        self._hold_left = torch.zeros(n, dtype=torch.long, device=device)  # chunks the intervention may still add
+        self._hold_from = torch.zeros(n, device=device)  # V at the trigger of the intervention
 
     def _ensure_state(self, n: int, device) -> None:
         if self._cursor is not None and self._cursor.numel() == n:
@@ -348,6 +368,7 @@ class AgenticIntervention(Transform):
         self._goal = torch.where(mask, torch.full_like(self._goal, -1), self._goal)
         self._last_human = self._last_human & ~mask
         self._after_chunk = self._after_chunk & ~mask
+        self._hold_left = torch.where(mask, torch.zeros_like(self._hold_left), self._hold_left)
         if self.previous_observation_key is not None:
             obs = tensordict_reset.get(OBSERVATION_KEY).reshape(n, -1).to(self._hist.device)
             if self._prev_obs is None or self._prev_obs.shape != obs.shape:
@@ -409,7 +430,12 @@ class AgenticIntervention(Transform):
         score = torch.full((n,), float("nan"), device=dev)
         recorded = {key: torch.full((n,), float("nan"), device=dev) for key in self.record_keys}
         fired = torch.zeros(n, dtype=torch.bool, device=dev)
-        can_fire = (self._cursor >= H) & (self._cool <= 0)
+        hold = self._after_chunk & (self._hold_left > 0)  # a held intervention's chunk just ended by itself
+        if self.hold_rise is not None:
+            hold = hold & (self._hist[:, -1] < self._hold_from + self.hold_rise)
+        ended = torch.where(self._after_chunk, torch.zeros_like(self._hold_left), self._hold_left)
+        self._hold_left = torch.where(hold, self._hold_left - 1, ended)  # an intervention that hands back is over
+        can_fire = (self._cursor >= H) & (self._cool <= 0) & ~hold
         if self.suppress_after_human:
             can_fire = can_fire & ~self._last_human
         idle = self._cursor >= H
@@ -431,6 +457,14 @@ class AgenticIntervention(Transform):
             if bool(fire.any()):
                 fidx = idx[fire]
                 fired[fidx] = self._start_chunks(flat, fidx)
+                self._hold_left[fidx] = torch.where(fired[fidx], self.hold_chunks - 1, 0)
+                self._hold_from[fidx] = self._hist[fidx, -1]
+        if bool(hold.any()):  # the next chunk of a held intervention, no scoring
+            flat = tensordict.exclude("next").reshape(n) if len(shape) != 1 else tensordict.exclude("next")
+            hidx = hold.nonzero().squeeze(-1)
+            started = self._start_chunks(flat, hidx)
+            fired[hidx] = started
+            self._hold_left[hidx] = torch.where(started, self._hold_left[hidx], 0)
         # cooldown runs on idle steps that did not start a chunk
         self._cool = torch.where(idle & ~fired, (self._cool - 1).clamp_min(0), self._cool)
         active = self._cursor < H
@@ -488,6 +522,7 @@ class AgenticIntervention(Transform):
         self._cool = torch.where(aborted, torch.full_like(self._cool, self.cooldown), self._cool)
         self._last_human = human
         self._after_chunk = self._after_chunk & ~human
+        self._hold_left = torch.where(human, torch.zeros_like(self._hold_left), self._hold_left)
         # V(o_{t+1}) enters the history of the next step
         v = self._values(next_tensordict, n).to(dev)
         self._hist = torch.cat([self._hist[:, 1:], v[:, None]], -1)
@@ -535,4 +570,5 @@ class AgenticIntervention(Transform):
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(threshold={self.threshold}, chunk_size={self.chunk_size}, "
                 f"rechunk_threshold={self.rechunk_threshold}, stall_threshold={self.stall_threshold}, "
+                f"hold_chunks={self.hold_chunks}, hold_rise={self.hold_rise}, "
                 f"history_len={self.history_len}, cooldown={self.cooldown}, memory={self.memory is not None})")
