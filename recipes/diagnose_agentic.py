@@ -30,7 +30,13 @@ import torch  # noqa: E402
 
 from uniintervene_trl import Intervener  # noqa: E402
 from uniintervene_trl.data.episodes import load_episodes  # noqa: E402
-from uniintervene_trl.metrics import TASK_ORDER, takeover_sources, trigger_delays  # noqa: E402
+from uniintervene_trl.metrics import (  # noqa: E402
+    TAKEOVER_REASONS,
+    TASK_ORDER,
+    takeover_reasons,
+    takeover_sources,
+    trigger_delays,
+)
 from uniintervene_trl.results import atomic_write_text  # noqa: E402
 
 
@@ -59,12 +65,22 @@ def _memory_similarity(task: str, root: str, episodes, who_key: str = "intervene
             "similarity_runs": len(held) + len(followed)}
 
 
+def _run_operator(run_dir: str) -> dict | None:
+    """The run's ``OperatorConfig`` overrides (its ``config.json``), ``None`` for the defaults."""
+    path = os.path.join(run_dir, "config.json")
+    if not os.path.exists(path):
+        return None
+    with open(path) as f:
+        return json.load(f).get("operator") or None
+
+
 def diagnose(run_dirs: list[str], horizon: int = 20) -> dict:
     """Summed :func:`~uniintervene_trl.metrics.takeover_sources` counts over the runs' episodes."""
     total: dict = {}
     episodes_all = []
     delays, missed = [], 0
     for run in run_dirs:
+        operator = _run_operator(run)
         for ep in load_episodes(run):
             episodes_all.append(ep)
             who, progress = ep["intervener"].reshape(-1).tolist(), ep["next", "progress"].reshape(-1).tolist()
@@ -73,6 +89,8 @@ def diagnose(run_dirs: list[str], horizon: int = 20) -> dict:
                 total[k] = total.get(k, 0) + v
             total["steps"] = total.get("steps", 0) + ep.shape[0]
             total["agentic_steps"] = total.get("agentic_steps", 0) + sum(w == int(Intervener.AGENT) for w in who)
+            for k, v in takeover_reasons(who, progress, ep["next", "success"].reshape(-1).tolist(), operator).items():
+                total[k] = total.get(k, 0) + v
             d = trigger_delays(who, progress)
             delays += d["delays"]
             missed += d["missed"]
@@ -113,12 +131,14 @@ def main() -> None:
             if args.memory_similarity and method.startswith("uniintervene") and method != "uniintervene_no_memory_goal":
                 row.update(_memory_similarity(task, args.runs, episodes))
             rows.append(row)
+            reasons = ", ".join(f"{r} {d['human_steps_' + r]}" for r in TAKEOVER_REASONS)
             print(f"{method:28s} {task:15s} IR {d['human_steps'] / d['steps']:.3f}  takeovers {d['takeovers']} "
                   f"(after recovery {d['after_recovery']}, without {d['without_recovery']})  agentic runs "
                   f"{d['agentic_runs']}: aborted {d['aborted']}, followed {d['followed']}, held {d['held']}, "
                   f"unneeded {d['unneeded']}; trigger delay median {d['trigger_delay_median']} "
                   f"({d['stalls_triggered']} stalls, {d['stalls_missed']} ended by a takeover first), cut inside the "
-                  f"chunk {d['cut_share'] if d['cut_share'] is None else round(d['cut_share'], 2)}"
+                  f"chunk {d['cut_share'] if d['cut_share'] is None else round(d['cut_share'], 2)}; human steps by "
+                  f"reason {reasons}"
                   + (f"  sim held / followed {row.get('similarity_held') or float('nan'):.3f} / "
                      f"{row.get('similarity_followed') or float('nan'):.3f}" if "similarity_runs" in row else ""))
     if args.out:

@@ -238,7 +238,7 @@ def test_variant_runs_sit_beside_the_protocol_rows_of_their_seed():
             "agentic_runs": 5, "aborted": 1, "followed": 1, "held": 3, "unneeded": 0, "variant": "l1 head",
             "trigger_delay_median": 9.0, "stalls_triggered": 6, "stalls_missed": 2}
     line = format_agentic_diagnosis([diag]).splitlines()[2]
-    assert "HIL-SERL + UniIntervene (l1 head)" in line and line.endswith("| 9 | 2 of 8 |")
+    assert "HIL-SERL + UniIntervene (l1 head)" in line and line.endswith("| 9 | 2 of 8 | -- |")
 
 
 def test_collection_table_puts_each_path_beside_the_sync_row_of_its_task():
@@ -271,3 +271,22 @@ def test_light_metrics_skip_torch_and_losses_skip_the_trainers():
     assert "uniintervene_trl.metrics.value" in mods
     mods = _imported("import uniintervene_trl.objectives")
     assert not any(m.startswith("uniintervene_trl.trainers") for m in mods)
+
+
+def test_takeover_reasons_replays_the_operator_on_the_logged_progress():
+    from uniintervene_trl.metrics import takeover_reasons
+
+    # progress climbs to 0.5 then falls to 0.2 (0.3 below the best): regression, taken over after the reaction delay
+    prog = [0.1, 0.3, 0.5, 0.2, 0.2, 0.2, 0.2] + [0.5] * 8
+    who = [0] * 7 + [2] * 8
+    out = takeover_reasons(who, prog, [False] * 15)
+    assert (out["takeovers_regression"], out["human_steps_regression"], out["takeovers_stagnation"]) == (1, 8, 0)
+    # a flat stall with 8 agentic steps in it: the default operator's clock runs through them (stagnation at
+    # step 23); paused during chunks (the run's config dict) its takeover at 23 is one the replay did not take
+    who = [0] * 5 + [1] * 8 + [0] * 10 + [2] * 4
+    flat = [0.0] * len(who)
+    assert takeover_reasons(who, flat, [False] * len(who))["takeovers_stagnation"] == 1
+    paused = takeover_reasons(who, flat, [False] * len(who), {"pause_during_agentic": True})
+    assert paused["takeovers_unmatched"] == 1 and paused["takeovers_stagnation"] == 0
+    with pytest.raises(ValueError, match="differ in length"):
+        takeover_reasons([0, 2], [0.0], [False, False])

@@ -191,6 +191,27 @@ def test_hold_chunks_runs_one_intervention_to_its_limit_or_until_the_value_rose(
             AgenticIntervention(obs_value, score_module(0.4), chunk_module(), **bad)
 
 
+def test_stall_patience_fires_whatever_the_score_once_a_stall_lasts():
+    flat = AgenticIntervention(lambda td: torch.zeros(*td.batch_size, 1), score_module(0.0), chunk_module(),
+                               stall_patience=5, stall_window=2)
+    td = scripted_env(transform=flat).rollout(30, policy)
+    # the 5th scored step in the stall fires (step 4), and again 5 scored steps after each chunk
+    assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [4, 16, 28]
+
+    class Rising:
+        calls = 0
+
+        def __call__(self, td):
+            self.calls += 1
+            return torch.full((*td.batch_size, 1), float(self.calls))
+
+    up = AgenticIntervention(Rising(), score_module(0.0), chunk_module(), stall_patience=5, stall_window=2)
+    td = scripted_env(transform=up).rollout(30, policy)
+    assert not td["next", "agentic_fired"].any()  # V rises: never a stall, the score (0) decides
+    with pytest.raises(ValueError, match="stall_patience"):
+        AgenticIntervention(obs_value, score_module(0.4), chunk_module(), stall_patience=0)
+
+
 def test_stall_threshold_fires_sooner_only_while_the_value_stalls():
     class Rising:
         """V = 0, 1, 2, ... on successive calls: never a stall once the window has filled."""

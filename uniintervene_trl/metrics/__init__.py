@@ -4,7 +4,7 @@
   :func:`load_results`, :func:`format_table1`, :data:`PAPER_TABLE1`;
 * :mod:`~uniintervene_trl.metrics.scores`: :func:`binary_scores`, :func:`auroc`,
   :func:`q_loss`, :func:`trigger_timing`, :func:`choose_online_score`, :func:`spearman`;
-* :mod:`~uniintervene_trl.metrics.agentic`: :func:`chunk_outcomes` (online autonomous recovery);
+* :mod:`~uniintervene_trl.metrics.agentic`: :func:`chunk_outcomes` (online autonomous recovery), :func:`takeover_reasons`;
 * :mod:`~uniintervene_trl.metrics.critic_table`: :func:`format_critic_table`, :data:`PAPER_TABLE2`;
 * :mod:`~uniintervene_trl.metrics.value`: ``episode_values``, ``value_quality`` (the proxy
   value's quality report);
@@ -19,7 +19,13 @@ not import torch.
 from __future__ import annotations
 
 from .._utils import lazy_names
-from .agentic import chunk_outcomes, takeover_sources, trigger_delays
+from .agentic import (
+    TAKEOVER_REASONS,
+    chunk_outcomes,
+    takeover_reasons,
+    takeover_sources,
+    trigger_delays,
+)
 from .critic_table import PAPER_TABLE2, format_critic_table
 from .protocol import (
     METHOD_NAMES,
@@ -33,7 +39,9 @@ from .protocol import (
 from .scores import auroc, binary_scores, choose_online_score, q_loss, spearman, trigger_timing
 
 __all__ = [
+    "TAKEOVER_REASONS",
     "chunk_outcomes",
+    "takeover_reasons",
     "takeover_sources",
     "trigger_delays",
     "METHOD_NAMES",

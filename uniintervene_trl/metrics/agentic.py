@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-__all__ = ["chunk_outcomes", "takeover_sources", "trigger_delays"]
+__all__ = ["TAKEOVER_REASONS", "chunk_outcomes", "takeover_reasons", "takeover_sources", "trigger_delays"]
 
 _AGENT, _HUMAN = 1, 2
+#: why the simulated operator took over (``ur7e_envs.operator``), and ``unmatched``: a logged takeover
+#: the replay did not take (an unsafe step, which the log does not keep, or a person's takeover)
+TAKEOVER_REASONS: tuple[str, ...] = ("stagnation", "regression", "unsafe", "unmatched")
 
 
 def chunk_outcomes(intervener: Sequence[int], fired: Sequence[bool], horizon: int = 20) -> dict[str, int]:
@@ -168,3 +173,59 @@ def trigger_delays(intervener: Sequence[int], progress: Sequence[float], fired: 
         elif prog[t] >= reference + min_progress:  # progress: the clock restarts after this step
             onset, reference = t + 1, prog[t]
     return {"delays": delays, "missed": missed}
+
+
+def takeover_reasons(intervener: Sequence[int], progress: Sequence[float], success: Sequence[bool],
+                     operator: Any = None, start_progress: float = 0.0) -> dict[str, int]:
+    """Why each human takeover of one logged episode began: the simulated operator replayed on its progress.
+
+    Feeds the logged privileged progress (and the agentic steps, for ``pause_during_agentic``) to
+    a fresh :class:`ur7e_envs.operator.SimulatedOperator` and reads its ``reason`` at every logged
+    takeover: ``stagnation`` (no rise of ``min_progress`` above the clock's reference for the
+    patience: a chunk that only restores lost progress does not reset it), ``regression`` (progress
+    fell ``regress_tolerance`` below the episode's best: no trigger can pre-empt it once it
+    happened) or ``unmatched`` (the replay had not taken over: an unsafe step, not logged).
+
+    Args:
+        intervener: per step 0 (policy), 1 (agentic) or 2 (human).
+        progress: per step, the privileged progress after the step.
+        success: per step, whether the task was solved.
+        operator: the run's ``OperatorConfig`` (or its dict; ``None``: the defaults).
+        start_progress: the progress at reset (the log keeps the steps' only; ~0 on every task).
+
+    Returns:
+        per reason ``r``: ``takeovers_<r>`` and ``human_steps_<r>`` (the steps of those takeovers).
+
+    Examples:
+        >>> out = takeover_reasons([0] * 23 + [2] * 8, [0.0] * 31, [False] * 31)
+        >>> out["takeovers_stagnation"], out["human_steps_stagnation"], out["takeovers_regression"]
+        (1, 8, 0)
+    """
+    from ur7e_envs.operator import OperatorConfig, SimulatedOperator
+
+    if operator is None:
+        operator = OperatorConfig()
+    elif isinstance(operator, dict):
+        names = {f.name for f in dataclasses.fields(OperatorConfig)}
+        operator = OperatorConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in operator.items()
+                                     if k in names})
+    who = np.asarray(intervener, dtype=np.int64).reshape(-1)
+    prog = np.asarray(progress, dtype=np.float64).reshape(-1)
+    done = np.asarray(success, dtype=bool).reshape(-1)
+    if not (who.shape == prog.shape == done.shape):
+        raise ValueError(f"intervener, progress and success differ in length: {who.shape}, {prog.shape}, {done.shape}")
+    out = {f"{kind}_{r}": 0 for r in TAKEOVER_REASONS for kind in ("takeovers", "human_steps")}
+    op = SimulatedOperator(operator)
+    op.reset(0)
+    op.observe(start_progress, False, False)
+    for t in range(len(who)):
+        op.agentic_active = bool(who[t] == _AGENT)
+        op.observe(float(prog[t]), False, bool(done[t]))
+        if t + 1 < len(who) and who[t + 1] == _HUMAN and who[t] != _HUMAN:
+            reason = op.reason if op.intervening and op.reason in TAKEOVER_REASONS else "unmatched"
+            end = t + 1
+            while end < len(who) and who[end] == _HUMAN:
+                end += 1
+            out[f"takeovers_{reason}"] += 1
+            out[f"human_steps_{reason}"] += end - t - 1
+    return out

@@ -217,6 +217,16 @@ def format_table2(runs: Sequence[Mapping], critic: Mapping, tasks: Sequence[str]
     return "\n".join(lines)
 
 
+def _reason_shares(r: Mapping) -> str:
+    """``stagnation / regression / other`` shares (%) of a diagnosis row's human steps, ``--`` without them."""
+    if r.get("human_steps_stagnation") is None:
+        return "--"
+    steps = {k: r.get(f"human_steps_{k}", 0) for k in ("stagnation", "regression", "unsafe", "unmatched")}
+    n = max(sum(steps.values()), 1)
+    other = steps["unsafe"] + steps["unmatched"]
+    return f"{100 * steps['stagnation'] / n:.0f} / {100 * steps['regression'] / n:.0f} / {100 * other / n:.0f}"
+
+
 def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
     """Markdown table of ``recipes/diagnose_agentic.py``: where the human steps come from, per method and task.
 
@@ -225,18 +235,24 @@ def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
         ...        "takeovers": 4, "after_recovery": 3, "without_recovery": 1, "human_after_recovery": 30,
         ...        "agentic_runs": 5, "aborted": 2, "followed": 1, "held": 2, "unneeded": 1}
         >>> format_agentic_diagnosis([row]).splitlines()[2]
-        '| PickEggplant | HIL-SERL + UniIntervene | 1 | 40.0 | -- | 4 | 3 (75%) | 1 | 5 | 2 | 1 | 2 | 1 | -- | -- | -- |'
+        '| PickEggplant | HIL-SERL + UniIntervene | 1 | 40.0 | -- | 4 | 3 (75%) | 1 | 5 | 2 | 1 | 2 | 1 | -- | -- | -- | -- |'
         >>> format_agentic_diagnosis([{**row, "agentic_steps": 20}]).splitlines()[2].split(" | ")[4]
         '40 / 20 / 40'
+        >>> reasons = {"human_steps_stagnation": 10, "human_steps_regression": 28, "human_steps_unsafe": 0,
+        ...            "human_steps_unmatched": 2}
+        >>> format_agentic_diagnosis([{**row, **reasons}]).splitlines()[2].split(" | ")[-1]
+        '25 / 70 / 5 |'
 
     A row's ``variant`` (``diagnose_agentic.py --variant``) follows its method's name; the step
     shares (who acted: the policy, the agentic recovery, the human) and the trigger delay columns
-    (issue 21 item 4) show ``--`` for rows diagnosed before they existed.
+    (issue 21 item 4) and the takeover reasons (:func:`~uniintervene_trl.metrics.takeover_reasons`)
+    show ``--`` for rows diagnosed before they existed.
     """
     head = ("| Task | method | seeds | IR (%) | steps: policy / agentic / human (%) | takeovers | after an agentic run "
             "| with none before | agentic runs "
             "| aborted by the human | takeover within 20 steps | held | began while progress rose "
-            "| memory top-1 held / followed | trigger delay (median steps) | stalls a takeover ended first |")
+            "| memory top-1 held / followed | trigger delay (median steps) | stalls a takeover ended first "
+            "| human steps by the operator's reason: stagnation / regression / other (%) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     order = {m: i for i, m in enumerate(METHOD_ORDER)}
     for r in sorted(rows, key=lambda r: (TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99,
@@ -257,9 +273,13 @@ def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
             str(r["agentic_runs"]), str(r["aborted"]), str(r["followed"]), str(r["held"]), str(r["unneeded"]), sim,
             "--" if delay is None else f"{delay:.0f}",
             "--" if stalls is None else f"{r['stalls_missed']} of {stalls + r['stalls_missed']}",
+            _reason_shares(r),
         ]) + " |")
     lines += ["", "Counts over the training episodes of every seed. A takeover is a run of human steps; \"after an "
                   "agentic run\": one ended within 20 steps before it. An agentic run is a stretch of consecutive "
                   "recovery steps (back-to-back chunks form one); \"began while progress rose\": the privileged "
-                  "progress rose >= 0.04 over the 8 steps before it."]
+                  "progress rose >= 0.04 over the 8 steps before it. The operator's reason: its logic replayed on the logged "
+                  "progress (stagnation: no rise of 0.04 above the clock's reference for its patience, so a chunk "
+                  "that only restores lost progress does not reset it; regression: 0.15 below the episode's best; "
+                  "other: a takeover the replay did not take, e.g. an unsafe step)."]
     return "\n".join(lines)

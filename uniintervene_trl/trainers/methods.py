@@ -76,6 +76,8 @@ class AgenticConfig:
         stall_threshold: ``tau`` inside a value stall (``None``: ``threshold``).
         stall_window: steps of the stall trend (``V_t - V_{t - w}``; the critic's window is 8).
         stall_min_rise: the value rise below which the env is in a stall.
+        stall_patience: fire whatever ``s_int`` says after this many scored steps in a stall
+            (``None``: never).
         hold_chunks: the most chunks one intervention runs back-to-back (1: the paper's one chunk).
         hold_rise: hand back once the proxy value rose this far above its value at the trigger
             (``None``: run all ``hold_chunks``).
@@ -107,6 +109,7 @@ class AgenticConfig:
     stall_threshold: float | None = None
     stall_window: int = 4
     stall_min_rise: float = 0.02
+    stall_patience: int | None = None
     hold_chunks: int = 1
     hold_rise: float | None = None
     suppress_after_human: bool = True
@@ -303,7 +306,7 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
                                     chunk_size=config.chunk_size, cooldown=config.cooldown,
                                     rechunk_threshold=config.rechunk_threshold,
                                     stall_threshold=config.stall_threshold, stall_window=config.stall_window,
-                                    stall_min_rise=config.stall_min_rise,
+                                    stall_min_rise=config.stall_min_rise, stall_patience=config.stall_patience,
                                     hold_chunks=config.hold_chunks, hold_rise=config.hold_rise,
                                     suppress_after_human=config.suppress_after_human,
                                     record_keys=("trigger_score", "risk"))

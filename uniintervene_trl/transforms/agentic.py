@@ -170,6 +170,11 @@ class AgenticIntervention(Transform):
         stall_window: the steps the stall trend looks back (``<= history_len``; shorter than the
             critic's window reacts sooner).
         stall_min_rise: the value rise over ``stall_window`` below which the env is in a stall.
+        stall_patience: fire whatever ``s_int`` says once the env has been in a stall for this many
+            scored steps in a row (``None``: never). The operator's clock gives a stall 20 steps; a
+            stall that starts with the episode (the arm far from the object, ``V`` flat and low)
+            keeps ``s_int`` under tau until the operator is about to take over (measured:
+            docs/online.md).
         hold_chunks: the most chunks one intervention runs back-to-back (1: the paper's single
             chunk per trigger). The operator holds control until progress rose ``recover_delta``;
             an 8-step chunk that only brings the arm back hands a policy that cannot yet grasp the
@@ -223,6 +228,7 @@ class AgenticIntervention(Transform):
         stall_threshold: float | None = None,
         stall_window: int = 4,
         stall_min_rise: float = 0.02,
+        stall_patience: int | None = None,
         hold_chunks: int = 1,
         hold_rise: float | None = None,
         suppress_after_human: bool = True,
@@ -241,6 +247,8 @@ class AgenticIntervention(Transform):
         super().__init__(in_keys=[], out_keys=[])
         if chunk_size < 1 or history_len < 1 or cooldown < 0:
             raise ValueError("chunk_size and history_len must be >= 1 and cooldown >= 0")
+        if stall_patience is not None and stall_patience < 1:
+            raise ValueError(f"stall_patience must be >= 1 or None, got {stall_patience}")
         if hold_chunks < 1:
             raise ValueError(f"hold_chunks must be >= 1, got {hold_chunks}")
         if hold_rise is not None and hold_rise <= 0:
@@ -260,6 +268,7 @@ class AgenticIntervention(Transform):
         self.rechunk_threshold = None if rechunk_threshold is None else float(rechunk_threshold)
         self.stall_threshold = None if stall_threshold is None else float(stall_threshold)
         self.stall_window, self.stall_min_rise = int(stall_window), float(stall_min_rise)
+        self.stall_patience = None if stall_patience is None else int(stall_patience)
         self.hold_chunks = int(hold_chunks)
         self.hold_rise = None if hold_rise is None else float(hold_rise)
         self.suppress_after_human = bool(suppress_after_human)
@@ -274,7 +283,7 @@ class AgenticIntervention(Transform):
         self.previous_observation_key = previous_observation_key
         # per-env state, flat over the env batch ([N] with N = batch numel, 1 for batch [])
         for name in ("_hist", "_lo", "_hi", "_chunk", "_cursor", "_cool", "_goal", "_last_human", "_prev_obs",
-                     "_after_chunk", "_hold_left", "_hold_from"):
+                     "_after_chunk", "_hold_left", "_hold_from", "_stalled"):
             self.register_buffer(name, None, persistent=False)
         self._pending: dict[str, torch.Tensor] | None = None
         self._root_action: torch.Tensor | None = None
@@ -316,6 +325,7 @@ class AgenticIntervention(Transform):
         self._after_chunk = torch.zeros(n, dtype=torch.bool, device=device)  # a chunk ended by itself last step
         self._hold_left = torch.zeros(n, dtype=torch.long, device=device)  # chunks the intervention may still add
         self._hold_from = torch.zeros(n, device=device)  # V at the trigger of the intervention
+        self._stalled = torch.zeros(n, dtype=torch.long, device=device)  # scored steps in a stall in a row
 
     def _ensure_state(self, n: int, device) -> None:
         if self._cursor is not None and self._cursor.numel() == n:
@@ -369,6 +379,7 @@ class AgenticIntervention(Transform):
         self._last_human = self._last_human & ~mask
         self._after_chunk = self._after_chunk & ~mask
         self._hold_left = torch.where(mask, torch.zeros_like(self._hold_left), self._hold_left)
+        self._stalled = torch.where(mask, torch.zeros_like(self._stalled), self._stalled)
         if self.previous_observation_key is not None:
             obs = tensordict_reset.get(OBSERVATION_KEY).reshape(n, -1).to(self._hist.device)
             if self._prev_obs is None or self._prev_obs.shape != obs.shape:
@@ -454,9 +465,14 @@ class AgenticIntervention(Transform):
             for key, buf in recorded.items():
                 buf[idx] = out.get(key).reshape(-1).to(torch.float32).to(dev)
             fire = s >= self._thresholds(idx)
+            if self.stall_patience is not None:
+                stall = self._hist[idx, -1] - self._hist[idx, -1 - self.stall_window] < self.stall_min_rise
+                self._stalled[idx] = torch.where(stall, self._stalled[idx] + 1, 0)
+                fire = fire | (self._stalled[idx] >= self.stall_patience)
             if bool(fire.any()):
                 fidx = idx[fire]
                 fired[fidx] = self._start_chunks(flat, fidx)
+                self._stalled[fidx] = 0
                 self._hold_left[fidx] = torch.where(fired[fidx], self.hold_chunks - 1, 0)
                 self._hold_from[fidx] = self._hist[fidx, -1]
         if bool(hold.any()):  # the next chunk of a held intervention, no scoring
@@ -523,6 +539,7 @@ class AgenticIntervention(Transform):
         self._last_human = human
         self._after_chunk = self._after_chunk & ~human
         self._hold_left = torch.where(human, torch.zeros_like(self._hold_left), self._hold_left)
+        self._stalled = torch.where(human, torch.zeros_like(self._stalled), self._stalled)
         # V(o_{t+1}) enters the history of the next step
         v = self._values(next_tensordict, n).to(dev)
         self._hist = torch.cat([self._hist[:, 1:], v[:, None]], -1)
@@ -570,5 +587,5 @@ class AgenticIntervention(Transform):
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(threshold={self.threshold}, chunk_size={self.chunk_size}, "
                 f"rechunk_threshold={self.rechunk_threshold}, stall_threshold={self.stall_threshold}, "
-                f"hold_chunks={self.hold_chunks}, hold_rise={self.hold_rise}, "
+                f"stall_patience={self.stall_patience}, hold_chunks={self.hold_chunks}, hold_rise={self.hold_rise}, "
                 f"history_len={self.history_len}, cooldown={self.cooldown}, memory={self.memory is not None})")
