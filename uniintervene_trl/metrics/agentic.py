@@ -194,14 +194,19 @@ def takeover_reasons(intervener: Sequence[int], progress: Sequence[float], succe
         start_progress: the progress at reset (the log keeps the steps' only; ~0 on every task).
 
     Returns:
-        per reason ``r``: ``takeovers_<r>`` and ``human_steps_<r>`` (the steps of those takeovers).
+        per reason ``r``: ``takeovers_<r>`` and ``human_steps_<r>`` (the steps of those takeovers);
+        ``takeovers_regression_agentic`` / ``human_steps_regression_agentic``: the regressions in
+        whose fall (from the episode's best step to the operator noticing) an agentic step ran.
 
     Examples:
         >>> out = takeover_reasons([0] * 23 + [2] * 8, [0.0] * 31, [False] * 31)
         >>> out["takeovers_stagnation"], out["human_steps_stagnation"], out["takeovers_regression"]
         (1, 8, 0)
+        >>> takeover_reasons([0, 1, 1, 0, 0, 0, 2], [0.3, 0.5, 0.2, 0.2, 0.2, 0.2, 0.5], [False] * 7)[
+        ...     "takeovers_regression_agentic"]
+        1
     """
-    from ur7e_envs.operator import OperatorConfig, SimulatedOperator
+    from ur7e_envs.operator import OperatorConfig, OperatorPhase, SimulatedOperator
 
     if operator is None:
         operator = OperatorConfig()
@@ -214,13 +219,17 @@ def takeover_reasons(intervener: Sequence[int], progress: Sequence[float], succe
     done = np.asarray(success, dtype=bool).reshape(-1)
     if not (who.shape == prog.shape == done.shape):
         raise ValueError(f"intervener, progress and success differ in length: {who.shape}, {prog.shape}, {done.shape}")
-    out = {f"{kind}_{r}": 0 for r in TAKEOVER_REASONS for kind in ("takeovers", "human_steps")}
+    out = {f"{kind}_{r}": 0 for r in (*TAKEOVER_REASONS, "regression_agentic") for kind in ("takeovers", "human_steps")}
     op = SimulatedOperator(operator)
     op.reset(0)
     op.observe(start_progress, False, False)
+    notice = 0
     for t in range(len(who)):
         op.agentic_active = bool(who[t] == _AGENT)
+        watching = op.phase == OperatorPhase.WATCHING
         op.observe(float(prog[t]), False, bool(done[t]))
+        if watching and op.phase != OperatorPhase.WATCHING:  # the operator noticed on this step
+            notice = t
         if t + 1 < len(who) and who[t + 1] == _HUMAN and who[t] != _HUMAN:
             reason = op.reason if op.intervening and op.reason in TAKEOVER_REASONS else "unmatched"
             end = t + 1
@@ -228,4 +237,8 @@ def takeover_reasons(intervener: Sequence[int], progress: Sequence[float], succe
                 end += 1
             out[f"takeovers_{reason}"] += 1
             out[f"human_steps_{reason}"] += end - t - 1
+            best = int(np.argmax(prog[:notice + 1]))
+            if reason == "regression" and (who[best + 1:notice + 1] == _AGENT).any():
+                out["takeovers_regression_agentic"] += 1
+                out["human_steps_regression_agentic"] += end - t - 1
     return out

@@ -224,7 +224,10 @@ def _reason_shares(r: Mapping) -> str:
     steps = {k: r.get(f"human_steps_{k}", 0) for k in ("stagnation", "regression", "unsafe", "unmatched")}
     n = max(sum(steps.values()), 1)
     other = steps["unsafe"] + steps["unmatched"]
-    return f"{100 * steps['stagnation'] / n:.0f} / {100 * steps['regression'] / n:.0f} / {100 * other / n:.0f}"
+    agentic = r.get("human_steps_regression_agentic")
+    fall = "" if agentic is None else f" ({100 * agentic / n:.0f})"
+    return (f"{100 * steps['stagnation'] / n:.0f} / {100 * steps['regression'] / n:.0f}{fall} / "
+            f"{100 * other / n:.0f}")
 
 
 def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
@@ -239,9 +242,9 @@ def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
         >>> format_agentic_diagnosis([{**row, "agentic_steps": 20}]).splitlines()[2].split(" | ")[4]
         '40 / 20 / 40'
         >>> reasons = {"human_steps_stagnation": 10, "human_steps_regression": 28, "human_steps_unsafe": 0,
-        ...            "human_steps_unmatched": 2}
+        ...            "human_steps_unmatched": 2, "human_steps_regression_agentic": 8}
         >>> format_agentic_diagnosis([{**row, **reasons}]).splitlines()[2].split(" | ")[-1]
-        '25 / 70 / 5 |'
+        '25 / 70 (20) / 5 |'
 
     A row's ``variant`` (``diagnose_agentic.py --variant``) follows its method's name; the step
     shares (who acted: the policy, the agentic recovery, the human) and the trigger delay columns
@@ -252,7 +255,7 @@ def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
             "| with none before | agentic runs "
             "| aborted by the human | takeover within 20 steps | held | began while progress rose "
             "| memory top-1 held / followed | trigger delay (median steps) | stalls a takeover ended first "
-            "| human steps by the operator's reason: stagnation / regression / other (%) |")
+            "| human steps by the operator's reason: stagnation / regression (an agentic step in the fall) / other (%) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     order = {m: i for i, m in enumerate(METHOD_ORDER)}
     for r in sorted(rows, key=lambda r: (TASK_ORDER.index(r["task"]) if r["task"] in TASK_ORDER else 99,
@@ -280,6 +283,6 @@ def format_agentic_diagnosis(rows: Sequence[Mapping]) -> str:
                   "recovery steps (back-to-back chunks form one); \"began while progress rose\": the privileged "
                   "progress rose >= 0.04 over the 8 steps before it. The operator's reason: its logic replayed on the logged "
                   "progress (stagnation: no rise of 0.04 above the clock's reference for its patience, so a chunk "
-                  "that only restores lost progress does not reset it; regression: 0.15 below the episode's best; "
+                  "that only restores lost progress does not reset it; regression: 0.15 below the episode's best, in brackets those in whose fall from the best an agentic step ran; "
                   "other: a takeover the replay did not take, e.g. an unsafe step)."]
     return "\n".join(lines)
