@@ -84,6 +84,8 @@ CONFIG_FLAGS: list[tuple[str, type, str, object, tuple | None, str]] = [
      "behaviour-cloning term of the actor loss on the human's transitions (demos, takeovers); default 1.0, 0: plain SAC"),
     ("--bc-action", SACConfig, "bc_action", str, ("mode", "sample"),
      "what the BC term regresses on the human's action: the policy's mode, or its sample (also narrows its noise)"),
+    ("--bc-agentic", SACConfig, "bc_agentic", BOOL, None,
+     "the BC term also imitates the agentic recovery's transitions (not only the human's)"),
     ("--n-step", SACConfig, "n_step", int, None, "n-step return of the critic target"),
     ("--num-critics", SACConfig, "num_qvalue_nets", int, None, "critic ensemble size (RLPD: 10)"),
     ("--num-min-qs", SACConfig, "num_min_qs", int, None,

@@ -423,6 +423,8 @@ def test_bc_term_adds_the_mode_regression_on_human_transitions_only():
         SACConfig(impl="torchrl", backup_entropy=True, actor_q_reduction="min")
     metrics = learner.update(lambda n: batch[:n])
     assert math.isfinite(metrics["loss_actor"])
+    agentic, *_ = _learner(bc_weight=2.5, alpha_init=0.5, bc_agentic=True)  # the agent's rows imitated too
+    assert agentic._bc_mask(batch).tolist() == [1.0] * 15 + [0.0] * 17
 
 
 def test_bc_on_the_sample_regresses_the_reparametrized_action_and_narrows_the_scale():

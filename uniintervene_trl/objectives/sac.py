@@ -87,6 +87,10 @@ class SACConfig:
             plus the policy's variance, so the term also narrows the exploration noise where the
             human acted; issue 22: WipeWhiteboard's sampled policy keeps a pre-tanh scale of
             about 1 on its active dimensions and fails where its mode succeeds).
+        bc_agentic: the BC term also imitates the agentic recovery's transitions (``intervener ==
+            1``), not only the human's. With an intervention that holds control (issue 21) the agent
+            acts on up to half the steps and the policy alone never learns them (RAMInsertion: SR
+            35 % alone, 95 % with the agent on).
         n_step: return horizon of the stored transitions (see
             :func:`~uniintervene_trl.data.nstep_transitions`). The learner bootstraps with
             ``gamma ** steps_to_next_obs`` when batches carry ``"steps_to_next_obs"`` (else
@@ -119,6 +123,7 @@ class SACConfig:
     actor_q_reduction: Literal["mean", "min"] = "mean"
     bc_weight: float = 1.0
     bc_action: Literal["mode", "sample"] = "mode"
+    bc_agentic: bool = False
     n_step: int = 1
     impl: Literal["fused", "torchrl"] = "fused"
     compile: bool = True
@@ -363,7 +368,8 @@ class SACLearner(nn.Module):
         return obs, next_obs, action, reward, not_terminated, discount
 
     def _bc_mask(self, batch: TensorDictBase) -> torch.Tensor | None:
-        """``[B]`` floats, 1 where the human acted (demos, takeovers); ``None`` without a BC term."""
+        """``[B]`` floats, 1 where the human acted (demos, takeovers; with ``bc_agentic`` the agentic recovery
+        too); ``None`` without a BC term."""
         if not self.config.bc_weight:
             return None
         tag = batch.get(INTERVENER_KEY, None)
@@ -371,7 +377,11 @@ class SACLearner(nn.Module):
             raise KeyError(f"bc_weight={self.config.bc_weight} but the batch has no {INTERVENER_KEY!r} tag: "
                            "the BC term imitates the human-tagged transitions (SACConfig(bc_weight=0): plain SAC)")
         tag = tag.to(self.device, non_blocking=True)
-        return (tag.reshape(tag.shape[0], -1)[:, 0] == Intervener.HUMAN).float()
+        tag = tag.reshape(tag.shape[0], -1)[:, 0]
+        imitated = tag == Intervener.HUMAN
+        if self.config.bc_agentic:
+            imitated = imitated | (tag == Intervener.AGENT)
+        return imitated.float()
 
     def _noise(self, action: torch.Tensor) -> torch.Tensor:
         return torch.randn(action.shape, device=action.device, dtype=action.dtype)
