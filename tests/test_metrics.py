@@ -219,12 +219,12 @@ def test_variant_runs_sit_beside_the_protocol_rows_of_their_seed():
                 _rec("uniintervene", "PickEggplant", 0, 0.7, ir=0.38, steps=100),
                 _rec("uniintervene", "PickEggplant", 1, 0.8, ir=0.30, steps=100)]
     variant = {**_rec("uniintervene", "PickEggplant", 0, 0.6, ir=0.3, steps=100),
-               "config": {"agentic.recovery": "runs/x/{task}"}, "recovery_rate": 0.32, "commit": "abc"}
+               "config": {"agentic.recovery": "runs/x/{task}"}, "recovery_rate": 0.32, "commit": "abc", "sr_agentic": 0.95}
     rows = [line.split("|")[3].strip() for line in format_variant_runs_table([variant], protocol).splitlines()[2:]]
     assert rows == ["HIL-SERL: protocol", "HIL-SERL + UniIntervene: protocol",
                     "HIL-SERL + UniIntervene: agentic.recovery runs/x/{task}"]  # seed 1 is not this variant's
     last = [c.strip() for c in format_variant_runs_table([variant], protocol).splitlines()[-1].split("|")]
-    assert last[4:7] == ["60", "30.0", "0.75"]  # IR 0.3 / HIL-SERL's 0.4 on the same seed
+    assert last[4:8] == ["60", "30.0", "0.75", "95"]  # IR 0.3 / HIL-SERL's 0.4 on the same seed; SR with the agent on
     # a protocol row run at other SAC settings is paired with the baseline run at ITS settings, not the variant's
     old_sac = {"sac.bc_weight": 0.0}
     history = [_rec("hil_serl", "PickEggplant", 0, 0.5, ir=0.5, steps=100, config=old_sac),

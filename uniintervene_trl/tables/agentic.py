@@ -20,9 +20,9 @@ def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mappin
 
     One row per variant run (its non-default settings in words, :func:`run_levers`), then the
     latest protocol record of the same method, task and seed from ``runs`` and of the baseline
-    (HIL-SERL) on that seed: SR, IR, IR / IR(baseline, same seed and SAC settings: each row
-    against the baseline run at its own settings, ``--`` where there is none), triggers per
-    episode and the online recovery rate. The variants are kept in their own results file so they never replace
+    (HIL-SERL) on that seed: SR (the policy alone), IR, IR / IR(baseline, same seed and SAC
+    settings: each row against the baseline run at its own settings, ``--`` where there is none),
+    the final SR with the agentic intervention on, triggers per episode and the online recovery rate. The variants are kept in their own results file so they never replace
     the protocol's rows.
 
     Examples:
@@ -31,20 +31,20 @@ def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mappin
         ...        "config": {"operator": {"pause_during_agentic": True}}, "recovery_rate": 0.5,
         ...        "triggers_per_episode": 1.0, "commit": "abc"}
         >>> print("\\n".join(format_variant_runs_table([var], [base]).splitlines()[2:]))
-        | PickEggplant | 0 | HIL-SERL: protocol | 90 | 40.0 | 1.00 | -- | -- | -- |
-        | PickEggplant | 0 | HIL-SERL + UniIntervene: operator.pause_during_agentic True | 80 | 30.0 | 0.75 | 1.00 | 0.50 | abc |
+        | PickEggplant | 0 | HIL-SERL: protocol | 90 | 40.0 | 1.00 | -- | -- | -- | -- |
+        | PickEggplant | 0 | HIL-SERL + UniIntervene: operator.pause_during_agentic True | 80 | 30.0 | 0.75 | -- | 1.00 | 0.50 | abc |
     """
     latest = {(r["method"], r["task"], r["seed"]): r for r in latest_runs(runs)}
     same = {(r["method"], r["task"], r["seed"], sac_settings(r)): r for r in runs}  # the last one wins
-    out = ["| Task | seed | run | SR (%) | IR (%) | IR / IR(HIL-SERL, same seed and SAC settings) | triggers / episode | "
-           "online recovery rate | commit |", "|---|---|---|---|---|---|---|---|---|"]
+    out = ["| Task | seed | run | SR (%) | IR (%) | IR / IR(HIL-SERL, same seed and SAC settings) | SR with the agent on (%) "
+           "| triggers / episode | online recovery rate | commit |", "|---|---|---|---|---|---|---|---|---|---|"]
 
     def row(r: Mapping, label: str, base: Mapping | None) -> str:
         ratio = r["ir"] / base["ir"] if base and base.get("ir") and r.get("ir") is not None else None
         trig, rec = r.get("triggers_per_episode"), r.get("recovery_rate")
         return "| " + " | ".join([
             r["task"], str(r["seed"]), label, _pct(r.get("sr")), _pct(r.get("ir"), ".1f"),
-            "--" if ratio is None else f"{ratio:.2f}", "--" if trig is None else f"{trig:.2f}",
+            "--" if ratio is None else f"{ratio:.2f}", _pct(r.get("sr_agentic")), "--" if trig is None else f"{trig:.2f}",
             "--" if rec is None else f"{rec:.2f}", str(r.get("commit") or "--")]) + " |"
 
     def order(r: Mapping) -> tuple:
