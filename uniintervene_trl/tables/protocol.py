@@ -9,7 +9,7 @@ import numpy as np
 from ..metrics.protocol import METHOD_NAMES, PAPER_TABLE1, TASK_ORDER, _table1
 from ..results import flatten_dict
 
-__all__ = ["METHOD_ORDER", "aggregate_records", "sac_settings", "method_label", "format_table1_runs", "settings_note",
+__all__ = ["AGENTIC_ONLY_SAC_SETTINGS", "METHOD_ORDER", "aggregate_records", "sac_settings", "method_label", "format_table1_runs", "settings_note",
            "format_seed_table"]
 
 #: the row order of Table 1 (other methods follow in name order)
@@ -57,15 +57,25 @@ def _group(runs: Sequence[Mapping]) -> dict[str, dict[str, list[Mapping]]]:
     return out
 
 
+#: SAC settings that act on agentic transitions only: a baseline without an agent runs the same learner either way
+AGENTIC_ONLY_SAC_SETTINGS: frozenset[str] = frozenset({"sac.bc_agentic"})
+
+
 def sac_settings(record: Mapping) -> tuple:
     """The SAC learner's non-default settings of a record (``sac.*`` keys): what a baseline must share.
+
+    Settings that only touch the agent's transitions (:data:`AGENTIC_ONLY_SAC_SETTINGS`) are left
+    out: HIL-SERL has none, so it learns the same with or without them.
 
     Examples:
         >>> sac_settings({"config": {"sac.bc_weight": 0.0, "agentic.recovery": "r", "demo_path": "d"}})
         (('sac.bc_weight', 0.0),)
+        >>> sac_settings({"config": {"sac.bc_agentic": True}})
+        ()
     """
     flat = flatten_dict(record.get("config") or {})
-    return tuple(sorted((k, v) for k, v in flat.items() if k.startswith("sac.")))
+    return tuple(sorted((k, v) for k, v in flat.items()
+                        if k.startswith("sac.") and k not in AGENTIC_ONLY_SAC_SETTINGS))
 
 
 def method_label(method: str, records: Sequence[Mapping]) -> str:
