@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
@@ -208,12 +207,8 @@ def takeover_reasons(intervener: Sequence[int], progress: Sequence[float], succe
     """
     from ur7e_envs.operator import OperatorConfig, OperatorPhase, SimulatedOperator
 
-    if operator is None:
-        operator = OperatorConfig()
-    elif isinstance(operator, dict):
-        names = {f.name for f in dataclasses.fields(OperatorConfig)}
-        operator = OperatorConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in operator.items()
-                                     if k in names})
+    if operator is None or isinstance(operator, dict):  # a run's config holds the overrides, as the trainer reads them
+        operator = OperatorConfig(**(operator or {}))
     who = np.asarray(intervener, dtype=np.int64).reshape(-1)
     prog = np.asarray(progress, dtype=np.float64).reshape(-1)
     done = np.asarray(success, dtype=bool).reshape(-1)

@@ -342,6 +342,10 @@ class AgenticIntervention(Transform):
         with torch.no_grad():
             return self.value_fn(td).reshape(n).to(torch.float32)
 
+    def _in_stall(self, idx: torch.Tensor) -> torch.Tensor:
+        """Whether the envs ``idx`` are in a value stall: ``V_t - V_{t - stall_window} < stall_min_rise``."""
+        return self._hist[idx, -1] - self._hist[idx, -1 - self.stall_window] < self.stall_min_rise
+
     def _thresholds(self, idx: torch.Tensor) -> torch.Tensor | float:
         """The score threshold of the envs ``idx`` this step: ``threshold``, lowered right after a chunk / in a stall."""
         if self.rechunk_threshold is None and self.stall_threshold is None:
@@ -350,8 +354,7 @@ class AgenticIntervention(Transform):
         if self.rechunk_threshold is not None:
             thr = torch.where(self._after_chunk[idx], min(self.threshold, self.rechunk_threshold), thr)
         if self.stall_threshold is not None:
-            rise = self._hist[idx, -1] - self._hist[idx, -1 - self.stall_window]
-            thr = torch.where(rise < self.stall_min_rise, thr.clamp_max(self.stall_threshold), thr)
+            thr = torch.where(self._in_stall(idx), thr.clamp_max(self.stall_threshold), thr)
         return thr
 
     def _normalized_history(self) -> torch.Tensor:
@@ -450,8 +453,10 @@ class AgenticIntervention(Transform):
         if self.suppress_after_human:
             can_fire = can_fire & ~self._last_human
         idle = self._cursor >= H
-        if bool(can_fire.any()):
+        trigger = torch.zeros(n, dtype=torch.bool, device=dev)  # the score fired: a new intervention
+        if bool(can_fire.any() | hold.any()):
             flat = tensordict.exclude("next").reshape(n) if len(shape) != 1 else tensordict.exclude("next")
+        if bool(can_fire.any()):
             idx = can_fire.nonzero().squeeze(-1)
             work = flat[idx]
             work.set(VALUE_HISTORY_KEY, self._normalized_history()[idx])
@@ -466,21 +471,18 @@ class AgenticIntervention(Transform):
                 buf[idx] = out.get(key).reshape(-1).to(torch.float32).to(dev)
             fire = s >= self._thresholds(idx)
             if self.stall_patience is not None:
-                stall = self._hist[idx, -1] - self._hist[idx, -1 - self.stall_window] < self.stall_min_rise
-                self._stalled[idx] = torch.where(stall, self._stalled[idx] + 1, 0)
+                self._stalled[idx] = torch.where(self._in_stall(idx), self._stalled[idx] + 1, 0)
                 fire = fire | (self._stalled[idx] >= self.stall_patience)
-            if bool(fire.any()):
-                fidx = idx[fire]
-                fired[fidx] = self._start_chunks(flat, fidx)
-                self._stalled[fidx] = 0
-                self._hold_left[fidx] = torch.where(fired[fidx], self.hold_chunks - 1, 0)
-                self._hold_from[fidx] = self._hist[fidx, -1]
-        if bool(hold.any()):  # the next chunk of a held intervention, no scoring
-            flat = tensordict.exclude("next").reshape(n) if len(shape) != 1 else tensordict.exclude("next")
-            hidx = hold.nonzero().squeeze(-1)
-            started = self._start_chunks(flat, hidx)
-            fired[hidx] = started
-            self._hold_left[hidx] = torch.where(started, self._hold_left[hidx], 0)
+            trigger[idx[fire]] = True
+        start = trigger | hold  # a held intervention's next chunk starts unscored
+        if bool(start.any()):
+            sidx = start.nonzero().squeeze(-1)
+            fired[sidx] = self._start_chunks(flat, sidx)
+            new = trigger & fired
+            self._stalled = torch.where(trigger, torch.zeros_like(self._stalled), self._stalled)
+            self._hold_left = torch.where(new, torch.full_like(self._hold_left, self.hold_chunks - 1),
+                                          torch.where(hold & ~fired, torch.zeros_like(self._hold_left), self._hold_left))
+            self._hold_from = torch.where(new, self._hist[:, -1], self._hold_from)
         # cooldown runs on idle steps that did not start a chunk
         self._cool = torch.where(idle & ~fired, (self._cool - 1).clamp_min(0), self._cool)
         active = self._cursor < H
