@@ -47,6 +47,24 @@ def test_bad_configs_name_the_problem():
         build_agentic_intervention(TASK, AgenticConfig(root="/nonexistent"))
 
 
+def test_fade_steps_are_scaled_to_one_worker_and_left_out_of_the_evaluation(monkeypatch):
+    from types import SimpleNamespace
+
+    from uniintervene_trl.trainers import methods
+
+    built = []
+    monkeypatch.setattr(methods, "build_agentic_intervention",
+                        lambda task, cfg, obs_mode, fade=None: built.append(fade) or SimpleNamespace())
+    trainer = SimpleNamespace(config=SimpleNamespace(agentic={"fade_steps": [1000, 3000]}, num_workers=2, task=TASK,
+                                                     obs_mode="state"), env_steps=500)
+    (train,) = METHODS["uniintervene"].transforms(trainer)
+    METHODS["uniintervene"].transforms(trainer, training=False)
+    assert built == [(500.0, 1500.0), None]  # each of 2 workers sees half the env steps; eval: the agent on always
+    assert train.steps_executed == 250  # a resumed run's fade goes on from its env steps
+    with pytest.raises(ValueError, match="fade_steps"):
+        AgenticConfig(fade_steps=[3000, 1000])
+
+
 def test_route_to_demo_switch():
     spec = METHODS["uniintervene"]
     assert route_to_demo(spec, {}) == (HUMAN,)

@@ -191,6 +191,25 @@ def test_hold_chunks_runs_one_intervention_to_its_limit_or_until_the_value_rose(
             AgenticIntervention(obs_value, score_module(0.4), chunk_module(), **bad)
 
 
+def test_fade_steps_hands_whole_episodes_back_to_the_policy():
+    # always firing; the share of agent episodes falls 1 -> 0 over 40 executed steps (10-step episodes)
+    t = agentic(1.0, fade_steps=(0, 40))
+    env = scripted_env(transform=t)
+    agent_episodes = []
+    for _ in range(6):
+        share = t.agent_share
+        who = col(env.rollout(10, policy), "intervener")
+        assert set(who) in ({0}, {1})  # whole episodes, with or without the agent
+        agent_episodes.append((share, who[0] == 1))
+    # shares 1, .75, .5, .25, 0, 0 allotted by error diffusion: on, off, on, off, off, off
+    assert agent_episodes == [(1.0, True), (0.75, False), (0.5, True), (0.25, False), (0.0, False), (0.0, False)]
+    assert t.steps_executed == 60
+    assert set(col(scripted_env(transform=agentic(1.0)).rollout(10, policy), "intervener")) == {1}  # no fade
+    for bad in ((10, 10), (-1, 5), (1, 2, 3)):
+        with pytest.raises(ValueError, match="fade_steps"):
+            agentic(1.0, fade_steps=bad)
+
+
 def test_stall_patience_fires_whatever_the_score_once_a_stall_lasts():
     flat = AgenticIntervention(lambda td: torch.zeros(*td.batch_size, 1), score_module(0.0), chunk_module(),
                                stall_patience=5, stall_window=2)

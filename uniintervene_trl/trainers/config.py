@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
 from ..data.replay import HUMAN
 from ..objectives.sac import SACConfig
@@ -23,14 +23,15 @@ class MethodSpec:
     Args:
         operator: whether the simulated human takes over.
         route_to_demo: interveners whose transitions also go to the demo buffer.
-        transforms: ``(trainer) -> list of extra env transforms`` (e.g. agentic intervention).
+        transforms: ``(trainer, training=True) -> list of extra env transforms`` (e.g. the agentic
+            intervention; ``training=False``: for the evaluation env).
         agentic: the method runs an agentic intervention (its ``transforms`` build one from
             ``HILConfig.agentic``); the trainer then also evaluates the policy with it on.
     """
 
     operator: bool = True
     route_to_demo: tuple[int, ...] = (HUMAN,)
-    transforms: Callable[[Any], list] | None = None
+    transforms: Callable[..., list] | None = None
     agentic: bool = False
 
 

@@ -362,7 +362,7 @@ class HILTrainer:
             agentic: with the method's agentic intervention on ("at deployment", paper Sec. 3.1);
                 its chunks per episode and agentic steps are reported too.
         """
-        transforms = self.method.transforms(self) if agentic and self.method.agentic else None
+        transforms = self.method.transforms(self, training=False) if agentic and self.method.agentic else None
         res = evaluate_policy(self.actor, self.config.task, self.config.obs_mode,
                               episodes or self.config.eval_episodes, image_size=self.config.image_size,
                               env_kwargs=self.config.env_kwargs, transforms=transforms)

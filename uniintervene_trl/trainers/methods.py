@@ -81,6 +81,9 @@ class AgenticConfig:
         hold_chunks: the most chunks one intervention runs back-to-back (1: the paper's one chunk).
         hold_rise: hand back once the proxy value rose this far above its value at the trigger
             (``None``: run all ``hold_chunks``).
+        fade_steps: ``[start, end]`` training env steps over which the share of episodes the agent
+            may act in falls from 1 to 0 (``None``: it acts in every episode); the evaluation with
+            the agent on ignores it (the deployed agent acts in every episode).
         suppress_after_human: do not score on the step after a human step.
         agent_to_demo: agentic steps also go to the demo buffer.
         kind: ``"uniintervene"`` or ``"fa_rl"`` (which components are loaded).
@@ -112,6 +115,7 @@ class AgenticConfig:
     stall_patience: int | None = None
     hold_chunks: int = 1
     hold_rise: float | None = None
+    fade_steps: list[int] | None = None
     suppress_after_human: bool = True
     agent_to_demo: bool = False
     kind: Literal["uniintervene", "fa_rl"] = "uniintervene"
@@ -127,6 +131,8 @@ class AgenticConfig:
             raise ValueError(f"AgenticConfig.recovery_source must be 'policy' or 'expert', got {self.recovery_source!r}")
         if self.kind not in ("uniintervene", "fa_rl"):
             raise ValueError(f"AgenticConfig.kind must be 'uniintervene' or 'fa_rl', got {self.kind!r}")
+        if self.fade_steps is not None and (len(self.fade_steps) != 2 or not 0 <= self.fade_steps[0] < self.fade_steps[1]):
+            raise ValueError(f"AgenticConfig.fade_steps must be [start, end] with 0 <= start < end, got {self.fade_steps}")
 
     def path(self, name: str, task: str) -> str:
         """The artifact path ``name`` (a path field) for ``task``."""
@@ -247,13 +253,16 @@ def _require(path: str, what: str, stage: str) -> str:
     return path
 
 
-def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str = "state"):
+def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str = "state", *,
+                               fade: tuple[float, float] | None = None):
     """Load the frozen components of ``config`` for ``task`` into an ``AgenticIntervention``.
 
     Args:
         task: the task (paths are formatted with it; the memory is checked against it).
         config: the method's configuration (:func:`agentic_config_for`).
         obs_mode: the env's observation mode.
+        fade: the transform's ``fade_steps`` in its own executed steps (the trainer scales
+            ``config.fade_steps`` to one collector worker; ``None``: no fade).
 
     Raises:
         FileNotFoundError: an artifact is missing (the message names the path and the recipe).
@@ -275,7 +284,7 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
                                                   "recipes/train_fa_rl.py"))
         return AgenticIntervention(value, predictor, recovery, None, threshold=config.threshold,
                                    chunk_size=config.chunk_size, cooldown=config.cooldown,
-                                   hold_chunks=config.hold_chunks, hold_rise=config.hold_rise,
+                                   hold_chunks=config.hold_chunks, hold_rise=config.hold_rise, fade_steps=fade,
                                    suppress_after_human=config.suppress_after_human,
                                    previous_observation_key="previous_observation")
     from ..modules.intervention import load_intervention, make_intervention_module
@@ -307,7 +316,7 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
                                     rechunk_threshold=config.rechunk_threshold,
                                     stall_threshold=config.stall_threshold, stall_window=config.stall_window,
                                     stall_min_rise=config.stall_min_rise, stall_patience=config.stall_patience,
-                                    hold_chunks=config.hold_chunks, hold_rise=config.hold_rise,
+                                    hold_chunks=config.hold_chunks, hold_rise=config.hold_rise, fade_steps=fade,
                                     suppress_after_human=config.suppress_after_human,
                                     record_keys=("trigger_score", "risk"))
     if isinstance(actor, ExpertChunk):
@@ -316,9 +325,17 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
 
 
 def _agentic_transforms(method: str):
-    def transforms(trainer) -> list:
+    def transforms(trainer, training: bool = True) -> list:
+        """The method's transform for a training env (one collector worker's) or, ``training=False``, an evaluation env."""
         cfg = agentic_config_for(method, trainer.config.agentic)
-        return [build_agentic_intervention(trainer.config.task, cfg, trainer.config.obs_mode)]
+        workers = trainer.config.num_workers
+        fade = None
+        if training and cfg.fade_steps is not None:  # each worker's transform sees 1 / workers of the env steps
+            fade = (cfg.fade_steps[0] / workers, cfg.fade_steps[1] / workers)
+        transform = build_agentic_intervention(trainer.config.task, cfg, trainer.config.obs_mode, fade=fade)
+        if fade is not None:  # a resumed run's fade goes on from its env steps
+            transform.steps_executed = trainer.env_steps // workers
+        return [transform]
 
     transforms.__name__ = f"{method}_transforms"
     return transforms

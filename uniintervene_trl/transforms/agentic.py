@@ -13,6 +13,9 @@
    ``hold_chunks > 1`` an intervention holds control like the operator does: when a chunk ends
    by itself it decodes the next one at once (a fresh goal from the new state), until
    ``hold_chunks`` chunks ran or the value rose ``hold_rise`` above its value at the trigger;
+   with ``fade_steps`` the share of episodes in which the trigger may fire falls from 1 to 0
+   as the transform's executed steps run through the window (the agent hands the task back to
+   the policy, as HIL-SERL's operator intervenes less as training goes on);
 4. after the base step, decides who acted, **human > agentic > policy**: the Gym
    operator wrapper reports ``intervener`` 0 (policy) or 2 (human, it executed its own
    action); the transform turns 0 into :attr:`~ur7e_envs.types.Intervener.AGENT` (1) where it
@@ -181,6 +184,12 @@ class AgenticIntervention(Transform):
             same stall again (measured: docs/online.md).
         hold_rise: the intervention hands back early once ``V`` rose this far above ``V`` at the
             trigger (``None``: it runs all ``hold_chunks``). The trigger is not re-scored while it holds.
+        fade_steps: ``(start, end)`` in steps this transform executed (summed over its envs): the
+            share of episodes in which the trigger may fire is 1 before ``start``, falls linearly to
+            0 at ``end`` and stays 0 (``None``: always 1). Episodes are allotted deterministically
+            (an error-diffusion accumulator, no random draw): at a share of 0.5 every other episode
+            starting runs without the agent. A policy that the agent relieves of most of the task does
+            not learn it alone (measured on RAMInsertion: docs/online.md).
         suppress_after_human: do not score on the step right after a human step (the
             operator is most likely still in control; an agentic chunk would be aborted).
         write_executed_action: overwrite the root ``action`` in place with the executed one.
@@ -231,6 +240,7 @@ class AgenticIntervention(Transform):
         stall_patience: int | None = None,
         hold_chunks: int = 1,
         hold_rise: float | None = None,
+        fade_steps: Sequence[float] | None = None,
         suppress_after_human: bool = True,
         write_executed_action: bool = True,
         previous_observation_key: NestedKey | None = None,
@@ -253,6 +263,10 @@ class AgenticIntervention(Transform):
             raise ValueError(f"hold_chunks must be >= 1, got {hold_chunks}")
         if hold_rise is not None and hold_rise <= 0:
             raise ValueError(f"hold_rise must be > 0 or None, got {hold_rise}")
+        if fade_steps is not None:
+            fade_steps = tuple(float(x) for x in fade_steps)
+            if len(fade_steps) != 2 or not 0 <= fade_steps[0] < fade_steps[1]:
+                raise ValueError(f"fade_steps must be (start, end) with 0 <= start < end, got {fade_steps}")
         self.value_fn = _as_value_fn(value)
         self.intervention = intervention
         self.recovery = recovery
@@ -271,6 +285,9 @@ class AgenticIntervention(Transform):
         self.stall_patience = None if stall_patience is None else int(stall_patience)
         self.hold_chunks = int(hold_chunks)
         self.hold_rise = None if hold_rise is None else float(hold_rise)
+        self.fade_steps = fade_steps
+        self.steps_executed = 0  # env steps this transform saw executed (all its envs), the fade's clock
+        self._share_credit = 0.0  # the fade's error-diffusion accumulator over starting episodes
         self.suppress_after_human = bool(suppress_after_human)
         self.write_executed_action = bool(write_executed_action)
         self.score_key, self.value_key, self.fired_key = score_key, value_key, fired_key
@@ -283,7 +300,7 @@ class AgenticIntervention(Transform):
         self.previous_observation_key = previous_observation_key
         # per-env state, flat over the env batch ([N] with N = batch numel, 1 for batch [])
         for name in ("_hist", "_lo", "_hi", "_chunk", "_cursor", "_cool", "_goal", "_last_human", "_prev_obs",
-                     "_after_chunk", "_hold_left", "_hold_from", "_stalled"):
+                     "_after_chunk", "_hold_left", "_hold_from", "_stalled", "_agent_on"):
             self.register_buffer(name, None, persistent=False)
         self._pending: dict[str, torch.Tensor] | None = None
         self._root_action: torch.Tensor | None = None
@@ -326,6 +343,7 @@ class AgenticIntervention(Transform):
         self._hold_left = torch.zeros(n, dtype=torch.long, device=device)  # chunks the intervention may still add
         self._hold_from = torch.zeros(n, device=device)  # V at the trigger of the intervention
         self._stalled = torch.zeros(n, dtype=torch.long, device=device)  # scored steps in a stall in a row
+        self._agent_on = torch.ones(n, dtype=torch.bool, device=device)  # the trigger may fire in this episode
 
     def _ensure_state(self, n: int, device) -> None:
         if self._cursor is not None and self._cursor.numel() == n:
@@ -357,6 +375,25 @@ class AgenticIntervention(Transform):
             thr = torch.where(self._in_stall(idx), thr.clamp_max(self.stall_threshold), thr)
         return thr
 
+    @property
+    def agent_share(self) -> float:
+        """The share of starting episodes in which the trigger may fire now (``fade_steps``; 1 without)."""
+        if self.fade_steps is None:
+            return 1.0
+        start, end = self.fade_steps
+        return min(1.0, max(0.0, (end - self.steps_executed) / (end - start)))
+
+    def _allot_episodes(self, mask: torch.Tensor) -> None:
+        """Whether the agent may act in each episode starting (``mask``), at the fade's current share."""
+        if self.fade_steps is None:
+            return
+        share = self.agent_share
+        for i in mask.nonzero().reshape(-1).tolist():
+            self._share_credit += share
+            self._agent_on[i] = self._share_credit >= 1.0 - 1e-9
+            if self._agent_on[i]:
+                self._share_credit -= 1.0
+
     def _normalized_history(self) -> torch.Tensor:
         span = (self._hi - self._lo).clamp_min(self.min_range)
         return (self._hist - self._lo[:, None]) / span[:, None]
@@ -383,6 +420,7 @@ class AgenticIntervention(Transform):
         self._after_chunk = self._after_chunk & ~mask
         self._hold_left = torch.where(mask, torch.zeros_like(self._hold_left), self._hold_left)
         self._stalled = torch.where(mask, torch.zeros_like(self._stalled), self._stalled)
+        self._allot_episodes(mask)
         if self.previous_observation_key is not None:
             obs = tensordict_reset.get(OBSERVATION_KEY).reshape(n, -1).to(self._hist.device)
             if self._prev_obs is None or self._prev_obs.shape != obs.shape:
@@ -449,7 +487,7 @@ class AgenticIntervention(Transform):
             hold = hold & (self._hist[:, -1] < self._hold_from + self.hold_rise)
         ended = torch.where(self._after_chunk, torch.zeros_like(self._hold_left), self._hold_left)
         self._hold_left = torch.where(hold, self._hold_left - 1, ended)  # an intervention that hands back is over
-        can_fire = (self._cursor >= H) & (self._cool <= 0) & ~hold
+        can_fire = (self._cursor >= H) & (self._cool <= 0) & ~hold & self._agent_on
         if self.suppress_after_human:
             can_fire = can_fire & ~self._last_human
         idle = self._cursor >= H
@@ -535,6 +573,7 @@ class AgenticIntervention(Transform):
             with torch.no_grad():
                 root.copy_(executed.reshape(root.shape).to(root))
         # a human takeover aborts the chunk (precedence human > agentic)
+        self.steps_executed += n
         aborted = human & (self._cursor < self.chunk_size)
         self._cursor = torch.where(human, torch.full_like(self._cursor, self.chunk_size), self._cursor)
         self._cool = torch.where(aborted, torch.full_like(self._cool, self.cooldown), self._cool)
@@ -590,4 +629,5 @@ class AgenticIntervention(Transform):
         return (f"{type(self).__name__}(threshold={self.threshold}, chunk_size={self.chunk_size}, "
                 f"rechunk_threshold={self.rechunk_threshold}, stall_threshold={self.stall_threshold}, "
                 f"stall_patience={self.stall_patience}, hold_chunks={self.hold_chunks}, hold_rise={self.hold_rise}, "
+                f"fade_steps={self.fade_steps}, "
                 f"history_len={self.history_len}, cooldown={self.cooldown}, memory={self.memory is not None})")
