@@ -241,6 +241,24 @@ def test_variant_runs_sit_beside_the_protocol_rows_of_their_seed():
     assert "HIL-SERL + UniIntervene (l1 head)" in line and line.endswith("| 9 | 2 of 8 | -- |")
 
 
+def test_variant_summary_pools_seeds_against_the_baseline_of_each_seed():
+    from uniintervene_trl.tables import format_variant_summary_table
+
+    base = [_rec("hil_serl", "RAMInsertion", s, sr, ir=0.3, steps=100) for s, sr in ((0, 1.0), (1, 0.8))]
+    held = {"agentic.hold_chunks": 4}
+    var = [{**_rec("uniintervene", "RAMInsertion", s, sr, ir=ir, steps=100), "config": held, "sr_agentic": 0.95,
+            "agentic_steps": 50, "recovery_rate": 0.5} for s, sr, ir in ((0, 0.5, 0.15), (1, 0.6, 0.18), (2, 0.7, 0.2))]
+    other = {**_rec("uniintervene", "RAMInsertion", 0, 0.9, ir=0.3, steps=100), "config": {"agentic.hold_chunks": 2}}
+    lines = format_variant_summary_table([*var, other], base).splitlines()[2:]
+    assert len(lines) == 2  # one row per settings
+    cells = {c.split("|")[2].strip(): [x.strip() for x in c.split("|")[3:-1]] for c in lines}
+    row = cells["HIL-SERL + UniIntervene: agentic.hold_chunks 4"]
+    assert row[0] == "0 / 1 / 2" and row[1] == "50 / 60 / 70 (60)" and row[3] == "100 / 80 / -- (90)"  # seed 2: none
+    assert row[5] == "30.0 / 30.0 / -- (30.0)" and row[6] == "0.55"  # paired seeds only: mean IR 16.5 / 30.0
+    assert row[7] == "50" and row[9] == "no / yes"  # SR alone 60 < 90; with the agent on 95 >= 90
+    assert cells["HIL-SERL + UniIntervene: agentic.hold_chunks 2"][6] == "1.00"
+
+
 def test_collection_table_puts_each_path_beside_the_sync_row_of_its_task():
     from uniintervene_trl.tables import format_collection_table
 

@@ -12,7 +12,7 @@ from .hil_serl import run_levers
 from .protocol import METHOD_ORDER, _group, _ordered, aggregate_records, method_label, sac_settings
 from .recovery import _f
 
-__all__ = ["PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS", "format_agentic_table", "format_table2", "format_agentic_diagnosis", "format_variant_runs_table", "critic_variant_metrics"]
+__all__ = ["PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS", "format_agentic_table", "format_table2", "format_agentic_diagnosis", "format_variant_runs_table", "format_variant_summary_table", "critic_variant_metrics"]
 
 
 def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mapping], baseline: str = "hil_serl") -> str:
@@ -60,6 +60,75 @@ def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mappin
                 own = same.get((baseline, ref["task"], ref["seed"], sac_settings(ref)))
                 out.append(row(ref, f"{method_label(ref['method'], [ref])}: protocol", own))
         out.append(row(v, f"{METHOD_NAMES.get(v['method'], v['method'])}: {run_levers(v)}", base))
+    return "\n".join(out)
+
+
+def format_variant_summary_table(variants: Sequence[Mapping], runs: Sequence[Mapping], baseline: str = "hil_serl",
+                                 ir_target: float = 0.6) -> str:
+    """The variant runs pooled over seeds: one row per method, task and settings, against the baseline's same seeds.
+
+    Per row: the seeds, SR of the policy alone and with the agent on, the baseline's SR, IR and the baseline's
+    IR (per seed, ``a / b / c``, and the mean in brackets; the baseline run of each seed at the row's SAC
+    settings, as :func:`format_variant_runs_table` pairs them), the ratio of the mean IRs over the seeds
+    that have a baseline run, the share of
+    agentic steps, the online recovery rate (chunks no takeover followed) and whether the issue's target
+    holds: IR <= ``ir_target`` x the baseline's and SR >= the baseline's (policy alone / with the agent on).
+
+    Examples:
+        >>> base = [{"method": "hil_serl", "task": "PickEggplant", "seed": s, "sr": 0.9, "ir": 0.3, "config": {}}
+        ...         for s in (0, 1)]
+        >>> var = [{"method": "uniintervene", "task": "PickEggplant", "seed": s, "sr": 0.8 + 0.1 * s, "ir": 0.15,
+        ...         "sr_agentic": 1.0, "agentic_steps": 30, "steps": 100, "recovery_rate": 0.5,
+        ...         "config": {"agentic": {"hold_chunks": 4}}} for s in (0, 1)]
+        >>> print(format_variant_summary_table(var, base).splitlines()[-1])
+        | PickEggplant | HIL-SERL + UniIntervene: agentic.hold_chunks 4 | 0 / 1 | 80 / 90 (85) | 100 / 100 (100) | 90 / 90 (90) | 15.0 / 15.0 (15.0) | 30.0 / 30.0 (30.0) | 0.50 | 30 | 0.50 | no / yes |
+    """
+    same = {(r["method"], r["task"], r["seed"], sac_settings(r)): r for r in runs}  # the last one wins
+    groups: dict[tuple, list[Mapping]] = {}
+    for v in variants:
+        groups.setdefault((v["method"], v["task"], run_levers(v)), []).append(v)
+
+    def seeds(xs: Sequence, fmt: str) -> str:
+        known = [x for x in xs if x is not None]
+        if not known:
+            return "--"
+        cells = " / ".join("--" if x is None else format(100 * x, fmt) for x in xs)
+        return cells if len(xs) == 1 else f"{cells} ({format(100 * float(np.mean(known)), fmt)})"
+
+    def mean(xs: Sequence) -> float | None:
+        known = [x for x in xs if x is not None]
+        return float(np.mean(known)) if known else None
+
+    out = ["| Task | run | seeds | SR alone (%) | SR with the agent on (%) | HIL-SERL SR, same seeds (%) | IR (%) "
+           "| HIL-SERL IR, same seeds (%) | IR / HIL-SERL (means) | agentic steps (%) | online recovery rate "
+           f"| target (IR <= {ir_target} x, SR >=): policy alone / agent on |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+
+    def order(key: tuple) -> tuple:
+        method, task, levers = key
+        return TASK_ORDER.index(task) if task in TASK_ORDER else 99, method, levers
+
+    for key in sorted(groups, key=order):
+        method, task, levers = key
+        rs = sorted(groups[key], key=lambda r: r["seed"])  # one seed may hold several runs: each is a column
+        bases = [same.get((baseline, task, r["seed"], sac_settings(r))) for r in rs]
+        b_sr, b_ir = [b and b.get("sr") for b in bases], [b and b.get("ir") for b in bases]
+        paired = [(r.get("ir"), b) for r, b in zip(rs, b_ir) if b is not None]  # the ratio over paired seeds only
+        ir, base_ir = mean([a for a, _ in paired]), mean([b for _, b in paired])
+        ratio = ir / base_ir if ir is not None and base_ir else None
+        share = mean([r["agentic_steps"] / r["steps"] if r.get("steps") and r.get("agentic_steps") is not None
+                      else None for r in rs])
+        rec = mean([r.get("recovery_rate") for r in rs])
+        met = []
+        for sr in (mean([r.get("sr") for r in rs]), mean([r.get("sr_agentic") for r in rs])):
+            b = mean(b_sr)
+            met.append("--" if None in (sr, b, ratio) else ("yes" if ratio <= ir_target and sr >= b - 1e-9 else "no"))
+        out.append("| " + " | ".join([
+            task, f"{METHOD_NAMES.get(method, method)}: {levers}", " / ".join(str(r["seed"]) for r in rs),
+            seeds([r.get("sr") for r in rs], ".0f"), seeds([r.get("sr_agentic") for r in rs], ".0f"),
+            seeds(b_sr, ".0f"), seeds([r.get("ir") for r in rs], ".1f"), seeds(b_ir, ".1f"),
+            "--" if ratio is None else f"{ratio:.2f}", "--" if share is None else f"{100 * share:.0f}",
+            "--" if rec is None else f"{rec:.2f}", " / ".join(met)]) + " |")
     return "\n".join(out)
 
 
