@@ -210,6 +210,26 @@ def test_fade_steps_hands_whole_episodes_back_to_the_policy():
             agentic(1.0, fade_steps=bad)
 
 
+def test_max_value_starts_no_chunk_near_the_goal():
+    class Rising:
+        """V = 1, 2, 3, ... on successive calls (reset, then one per step): V_t = t + 1."""
+
+        calls = 0
+
+        def __call__(self, td):
+            self.calls += 1
+            return torch.full((*td.batch_size, 1), float(self.calls))
+
+    # always firing: the first chunk starts at V 1; after it V is 9 >= 5: neither a trigger nor a held chunk
+    for max_value, hold, fired in ((5.0, 1, [0]), (5.0, 3, [0]), (12.0, 3, [0, 8]), (None, 3, [0, 8, 16])):
+        t = AgenticIntervention(Rising(), score_module(1.0), chunk_module(), hold_chunks=hold, max_value=max_value)
+        td = scripted_env(transform=t).rollout(30, policy)
+        assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist()[:len(fired)] == fired
+        if max_value is not None:
+            assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == fired
+            assert set(col(td, "intervener")[len(fired) * 8:]) == {0}  # the policy acts from there on
+
+
 def test_stall_patience_fires_whatever_the_score_once_a_stall_lasts():
     flat = AgenticIntervention(lambda td: torch.zeros(*td.batch_size, 1), score_module(0.0), chunk_module(),
                                stall_patience=5, stall_window=2)

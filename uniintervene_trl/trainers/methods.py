@@ -84,6 +84,7 @@ class AgenticConfig:
         fade_steps: ``[start, end]`` training env steps over which the share of episodes the agent
             may act in falls from 1 to 0 (``None``: it acts in every episode); the evaluation with
             the agent on ignores it (the deployed agent acts in every episode).
+        max_value: no chunk starts where the frozen ``V_t >= max_value`` (``None``: anywhere).
         suppress_after_human: do not score on the step after a human step.
         agent_to_demo: agentic steps also go to the demo buffer.
         kind: ``"uniintervene"`` or ``"fa_rl"`` (which components are loaded).
@@ -116,6 +117,7 @@ class AgenticConfig:
     hold_chunks: int = 1
     hold_rise: float | None = None
     fade_steps: list[int] | None = None
+    max_value: float | None = None
     suppress_after_human: bool = True
     agent_to_demo: bool = False
     kind: Literal["uniintervene", "fa_rl"] = "uniintervene"
@@ -285,7 +287,7 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
         return AgenticIntervention(value, predictor, recovery, None, threshold=config.threshold,
                                    chunk_size=config.chunk_size, cooldown=config.cooldown,
                                    hold_chunks=config.hold_chunks, hold_rise=config.hold_rise, fade_steps=fade,
-                                   suppress_after_human=config.suppress_after_human,
+                                   max_value=config.max_value, suppress_after_human=config.suppress_after_human,
                                    previous_observation_key="previous_observation")
     from ..modules.intervention import load_intervention, make_intervention_module
     from ..modules.recovery import RecoveryActor, load_recovery_policy
@@ -317,7 +319,7 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
                                     stall_threshold=config.stall_threshold, stall_window=config.stall_window,
                                     stall_min_rise=config.stall_min_rise, stall_patience=config.stall_patience,
                                     hold_chunks=config.hold_chunks, hold_rise=config.hold_rise, fade_steps=fade,
-                                    suppress_after_human=config.suppress_after_human,
+                                    max_value=config.max_value, suppress_after_human=config.suppress_after_human,
                                     record_keys=("trigger_score", "risk"))
     if isinstance(actor, ExpertChunk):
         actor.attach(transform)

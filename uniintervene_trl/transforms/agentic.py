@@ -15,7 +15,8 @@
    ``hold_chunks`` chunks ran or the value rose ``hold_rise`` above its value at the trigger;
    with ``fade_steps`` the share of episodes in which the trigger may fire falls from 1 to 0
    as the transform's executed steps run through the window (the agent hands the task back to
-   the policy, as HIL-SERL's operator intervenes less as training goes on);
+   the policy, as HIL-SERL's operator intervenes less as training goes on); with ``max_value``
+   no chunk starts where ``V_t >= max_value`` (near the goal, where the chunks undo progress);
 4. after the base step, decides who acted, **human > agentic > policy**: the Gym
    operator wrapper reports ``intervener`` 0 (policy) or 2 (human, it executed its own
    action); the transform turns 0 into :attr:`~ur7e_envs.types.Intervener.AGENT` (1) where it
@@ -190,6 +191,10 @@ class AgenticIntervention(Transform):
             (an error-diffusion accumulator, no random draw): at a share of 0.5 every other episode
             starting runs without the agent. A policy that the agent relieves of most of the task does
             not learn it alone (measured on RAMInsertion: docs/online.md).
+        max_value: no chunk starts (neither a trigger nor a held intervention's next chunk) where the
+            frozen ``V_t >= max_value`` (``None``: anywhere). Measured on the held runs' logs: chunks
+            started near the goal lose progress and are followed by a takeover (TubeInsertion: 45-73 %
+            of the chunks started at ``V >= 0.1``, against 29 % below; docs/online.md).
         suppress_after_human: do not score on the step right after a human step (the
             operator is most likely still in control; an agentic chunk would be aborted).
         write_executed_action: overwrite the root ``action`` in place with the executed one.
@@ -241,6 +246,7 @@ class AgenticIntervention(Transform):
         hold_chunks: int = 1,
         hold_rise: float | None = None,
         fade_steps: Sequence[float] | None = None,
+        max_value: float | None = None,
         suppress_after_human: bool = True,
         write_executed_action: bool = True,
         previous_observation_key: NestedKey | None = None,
@@ -286,6 +292,7 @@ class AgenticIntervention(Transform):
         self.hold_chunks = int(hold_chunks)
         self.hold_rise = None if hold_rise is None else float(hold_rise)
         self.fade_steps = fade_steps
+        self.max_value = None if max_value is None else float(max_value)
         self.steps_executed = 0  # env steps this transform saw executed (all its envs), the fade's clock
         self._share_credit = 0.0  # the fade's error-diffusion accumulator over starting episodes
         self.suppress_after_human = bool(suppress_after_human)
@@ -485,9 +492,13 @@ class AgenticIntervention(Transform):
         hold = self._after_chunk & (self._hold_left > 0)  # a held intervention's chunk just ended by itself
         if self.hold_rise is not None:
             hold = hold & (self._hist[:, -1] < self._hold_from + self.hold_rise)
+        if self.max_value is not None:
+            hold = hold & (self._hist[:, -1] < self.max_value)
         ended = torch.where(self._after_chunk, torch.zeros_like(self._hold_left), self._hold_left)
         self._hold_left = torch.where(hold, self._hold_left - 1, ended)  # an intervention that hands back is over
         can_fire = (self._cursor >= H) & (self._cool <= 0) & ~hold & self._agent_on
+        if self.max_value is not None:
+            can_fire = can_fire & (self._hist[:, -1] < self.max_value)
         if self.suppress_after_human:
             can_fire = can_fire & ~self._last_human
         idle = self._cursor >= H
@@ -629,5 +640,5 @@ class AgenticIntervention(Transform):
         return (f"{type(self).__name__}(threshold={self.threshold}, chunk_size={self.chunk_size}, "
                 f"rechunk_threshold={self.rechunk_threshold}, stall_threshold={self.stall_threshold}, "
                 f"stall_patience={self.stall_patience}, hold_chunks={self.hold_chunks}, hold_rise={self.hold_rise}, "
-                f"fade_steps={self.fade_steps}, "
+                f"fade_steps={self.fade_steps}, max_value={self.max_value}, "
                 f"history_len={self.history_len}, cooldown={self.cooldown}, memory={self.memory is not None})")
