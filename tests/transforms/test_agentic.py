@@ -155,6 +155,17 @@ def test_rechunk_threshold_gives_a_stall_back_to_back_chunks():
     assert td["next", "agentic_fired"].squeeze(-1).nonzero().squeeze(-1).tolist() == [0]
 
 
+class Rising:
+    """A value that rises by 1 per call: V = 1 at the reset, then V_t = t + 1."""
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, td):
+        self.calls += 1
+        return torch.full((*td.batch_size, 1), float(self.calls))
+
+
 def test_hold_chunks_runs_one_intervention_to_its_limit_or_until_the_value_rose():
     # the trigger fires once (0.6, then 0.4 < tau): the intervention holds 3 chunks back-to-back, unscored
     t = AgenticIntervention(lambda td: torch.zeros(*td.batch_size, 1), _scores(0.6, 0.4), chunk_module(),
@@ -164,15 +175,6 @@ def test_hold_chunks_runs_one_intervention_to_its_limit_or_until_the_value_rose(
     assert col(td, "intervener")[:25] == [1] * 24 + [0]
     score = td["next", "intervention_score"].squeeze(-1)
     assert score[0] == 0.6 and torch.isnan(score[1:24]).all() and not torch.isnan(score[24:]).any()  # re-scored after
-
-    class Rising:
-        """V = 0, 1, 2, ... on successive calls."""
-
-        calls = 0
-
-        def __call__(self, td):
-            self.calls += 1
-            return torch.full((*td.batch_size, 1), float(self.calls))
 
     # V rises by 1 per step: past hold_rise 5 after the first chunk, so the intervention hands back
     t = AgenticIntervention(Rising(), _scores(0.6, 0.4), chunk_module(), hold_chunks=3, hold_rise=5.0)
@@ -211,15 +213,6 @@ def test_fade_steps_hands_whole_episodes_back_to_the_policy():
 
 
 def test_max_value_starts_no_chunk_near_the_goal():
-    class Rising:
-        """V = 1, 2, 3, ... on successive calls (reset, then one per step): V_t = t + 1."""
-
-        calls = 0
-
-        def __call__(self, td):
-            self.calls += 1
-            return torch.full((*td.batch_size, 1), float(self.calls))
-
     # always firing: the first chunk starts at V 1; after it V is 9 >= 5: neither a trigger nor a held chunk
     for max_value, hold, fired in ((5.0, 1, [0]), (5.0, 3, [0]), (12.0, 3, [0, 8]), (None, 3, [0, 8, 16])):
         t = AgenticIntervention(Rising(), score_module(1.0), chunk_module(), hold_chunks=hold, max_value=max_value)
