@@ -193,8 +193,8 @@ class AgenticIntervention(Transform):
             not learn it alone (measured on RAMInsertion: docs/online.md).
         max_value: no chunk starts (neither a trigger nor a held intervention's next chunk) where the
             frozen ``V_t >= max_value`` (``None``: anywhere). Measured on the held runs' logs: chunks
-            started near the goal lose progress and are followed by a takeover (TubeInsertion: 45-73 %
-            of the chunks started at ``V >= 0.1``, against 29 % below; docs/online.md).
+            started near the goal lose progress and are followed by a takeover (TubeInsertion: 35-73 %
+            of the agentic runs started at ``V >= 0.1``, by value bin, against 29 % below; docs/online.md).
         suppress_after_human: do not score on the step right after a human step (the
             operator is most likely still in control; an agentic chunk would be aborted).
         write_executed_action: overwrite the root ``action`` in place with the executed one.
