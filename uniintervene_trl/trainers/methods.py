@@ -133,8 +133,9 @@ class AgenticConfig:
             raise ValueError(f"AgenticConfig.recovery_source must be 'policy' or 'expert', got {self.recovery_source!r}")
         if self.kind not in ("uniintervene", "fa_rl"):
             raise ValueError(f"AgenticConfig.kind must be 'uniintervene' or 'fa_rl', got {self.kind!r}")
-        if self.fade_steps is not None and (len(self.fade_steps) != 2 or not 0 <= self.fade_steps[0] < self.fade_steps[1]):
-            raise ValueError(f"AgenticConfig.fade_steps must be [start, end] with 0 <= start < end, got {self.fade_steps}")
+        from ..transforms.agentic import check_fade_steps
+
+        check_fade_steps(self.fade_steps)  # the transform's own check, at config time
 
     def path(self, name: str, task: str) -> str:
         """The artifact path ``name`` (a path field) for ``task``."""

@@ -75,6 +75,7 @@ __all__ = [
     "INTERVENTION_SCORE_KEY",
     "VALUE_KEY",
     "AgenticIntervention",
+    "check_fade_steps",
     "proxy_value_fn",
 ]
 
@@ -121,6 +122,21 @@ def proxy_value_fn(net: nn.Module, in_keys: Sequence[NestedKey] | None = None) -
         torch.Size([2, 1])
     """
     return _ProxyValueFn(net, in_keys)
+
+
+def check_fade_steps(fade_steps: Sequence[float] | None) -> tuple[float, float] | None:
+    """``fade_steps`` as ``(start, end)`` floats; raises ``ValueError`` unless ``0 <= start < end`` (``None`` passes).
+
+    Examples:
+        >>> check_fade_steps([10, 30])
+        (10.0, 30.0)
+    """
+    if fade_steps is None:
+        return None
+    steps = tuple(float(x) for x in fade_steps)
+    if len(steps) != 2 or not 0 <= steps[0] < steps[1]:
+        raise ValueError(f"fade_steps must be (start, end) with 0 <= start < end, got {tuple(fade_steps)}")
+    return steps
 
 
 def _as_value_fn(value: Any) -> Callable[[TensorDictBase], torch.Tensor]:
@@ -269,10 +285,7 @@ class AgenticIntervention(Transform):
             raise ValueError(f"hold_chunks must be >= 1, got {hold_chunks}")
         if hold_rise is not None and hold_rise <= 0:
             raise ValueError(f"hold_rise must be > 0 or None, got {hold_rise}")
-        if fade_steps is not None:
-            fade_steps = tuple(float(x) for x in fade_steps)
-            if len(fade_steps) != 2 or not 0 <= fade_steps[0] < fade_steps[1]:
-                raise ValueError(f"fade_steps must be (start, end) with 0 <= start < end, got {fade_steps}")
+        fade_steps = check_fade_steps(fade_steps)
         self.value_fn = _as_value_fn(value)
         self.intervention = intervention
         self.recovery = recovery
@@ -492,13 +505,13 @@ class AgenticIntervention(Transform):
         hold = self._after_chunk & (self._hold_left > 0)  # a held intervention's chunk just ended by itself
         if self.hold_rise is not None:
             hold = hold & (self._hist[:, -1] < self._hold_from + self.hold_rise)
+        may_start = self._agent_on  # this episode has the agent, and V is under the ceiling
         if self.max_value is not None:
-            hold = hold & (self._hist[:, -1] < self.max_value)
+            may_start = may_start & (self._hist[:, -1] < self.max_value)
+        hold = hold & may_start
         ended = torch.where(self._after_chunk, torch.zeros_like(self._hold_left), self._hold_left)
         self._hold_left = torch.where(hold, self._hold_left - 1, ended)  # an intervention that hands back is over
-        can_fire = (self._cursor >= H) & (self._cool <= 0) & ~hold & self._agent_on
-        if self.max_value is not None:
-            can_fire = can_fire & (self._hist[:, -1] < self.max_value)
+        can_fire = (self._cursor >= H) & (self._cool <= 0) & ~hold & may_start
         if self.suppress_after_human:
             can_fire = can_fire & ~self._last_human
         idle = self._cursor >= H
