@@ -259,6 +259,24 @@ def test_variant_summary_pools_seeds_against_the_baseline_of_each_seed():
     assert cells["HIL-SERL + UniIntervene: agentic.hold_chunks 2"][6] == "1.00"
 
 
+def test_variant_table2_compares_an_ablation_with_the_full_runs_of_its_own_settings():
+    from uniintervene_trl.tables import format_variant_table2
+
+    held = {"agentic.hold_chunks": 4}
+    critic = {"RAMInsertion": {"full": {"q_loss": 0.006, "f1": 0.9}, "tvr": {"q_loss": 0.01, "f1": 0.6}}}
+    full = [{**_rec("uniintervene", "RAMInsertion", s, sr, ir=0.2, steps=100), "config": held}
+            for s, sr in ((0, 0.4), (1, 0.6))]
+    tvr = {**_rec("uniintervene_no_tvr", "RAMInsertion", 0, 0.9, ir=0.3, steps=100), "config": held}
+    other = {**_rec("uniintervene", "RAMInsertion", 0, 1.0, ir=0.1, steps=100), "config": {"agentic.hold_chunks": 2}}
+    text = format_variant_table2([*full, tvr, other], critic)
+    assert text.count("Settings:") == 1 and "Settings: agentic.hold_chunks 4." in text  # hold 2 has no ablation
+    rows = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")[2:-1]]
+            for line in text.splitlines() if line.startswith(("| w/o TVR", "| Full"))}
+    assert rows["Full"][2:] == ["50 / 95", "20.0 / 11.1", "1 task(s), 2 run(s)"]  # not the hold-2 run's 100 / 10
+    assert rows["w/o TVR"][:3] == ["0.0100 / 0.004", "0.600 / 0.832", "90 / 85"]
+    assert format_variant_table2([*full, other], critic) == "No ablation run among the variant runs yet."
+
+
 def test_collection_table_puts_each_path_beside_the_sync_row_of_its_task():
     from uniintervene_trl.tables import format_collection_table
 

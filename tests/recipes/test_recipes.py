@@ -402,6 +402,30 @@ def test_make_table_fills_the_collection_and_expert_noise_sections_and_refuses_a
     assert bad.returncode != 0 and "nothing was written" in bad.stderr and doc.read_text() == text
 
 
+def test_make_table_export_critic_writes_the_named_tasks_and_keeps_the_others(tmp_path):
+    val = {"q_loss": 0.006, "scores": {"trigger": {"f1": 0.91}}}
+    metrics = {"variants": {"full": {"val": val, "chosen_score": "trigger"},
+                            "tvr": {"val": {**val, "scores": {"trigger": {"f1": 0.66}}}, "chosen_score": "trigger"}}}
+    for task in ("PickEggplant", "RAMInsertion"):  # this machine's Pick critic has no ablations
+        os.makedirs(tmp_path / "runs" / "intervention" / task)
+        with open(tmp_path / "runs" / "intervention" / task / "metrics.json", "w") as f:
+            json.dump(metrics if task == "RAMInsertion" else {"variants": {"full": metrics["variants"]["full"]}}, f)
+    saved = {"PickEggplant": {"full": {"q_loss": 0.004, "f1": 0.94, "score": "trigger"}},
+             "RAMInsertion": {"full": {"q_loss": 0.0036, "f1": 0.90, "score": "trigger"}}}
+    with open(tmp_path / "critic.json", "w") as f:
+        json.dump(saved, f)
+    with open(tmp_path / "runs.json", "w") as f:
+        json.dump([{"method": "hil_serl", "task": "RAMInsertion", "seed": 0, "sr": 0.9, "ir": 0.3, "steps": 100,
+                    "config": {}, "commit": "abc", "ir_thirds": [0.3, 0.3, 0.3],
+                    "training_success": 0.5, "wall_clock_s": 10.0}], f)
+    _run("make_table.py", "--export-critic", "--runs", "runs", "--critic-variants", "critic.json",
+         "--export-critic-tasks", "RAMInsertion", "--results", "runs.json", cwd=str(tmp_path))
+    with open(tmp_path / "critic.json") as f:
+        critic = json.load(f)
+    assert critic["PickEggplant"] == saved["PickEggplant"]  # not exported: the saved entry stays
+    assert critic["RAMInsertion"]["tvr"]["f1"] == 0.66 and critic["RAMInsertion"]["full"]["q_loss"] == 0.006
+
+
 def test_make_table_screening_fills_the_sections_a_doc_has_and_refuses_a_doc_without_them(tmp_path):
     def run(seed, sr, config):
         return {"method": "hil_serl", "task": "RAMInsertion", "seed": seed, "steps": 100, "sr": sr, "ir": 0.4,

@@ -27,6 +27,7 @@ from .agentic import (
     format_table2,
     format_variant_runs_table,
     format_variant_summary_table,
+    format_variant_table2,
 )
 from .hil_serl import (
     SCREENING_SEEDS,
@@ -52,5 +53,6 @@ __all__ = [
     "format_expert_noise_table", "format_policy_modes_table",
     "PAPER_RETRIEVAL", "format_recovery_tables", "recovery_target_met",
     "PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS", "format_agentic_table", "format_table2",
-    "format_agentic_diagnosis", "format_variant_runs_table", "format_variant_summary_table", "critic_variant_metrics",
+    "format_agentic_diagnosis", "format_variant_runs_table", "format_variant_summary_table", "format_variant_table2",
+    "critic_variant_metrics",
 ]

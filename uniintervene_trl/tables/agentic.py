@@ -12,7 +12,8 @@ from .hil_serl import run_levers
 from .protocol import METHOD_ORDER, _group, _ordered, aggregate_records, method_label, sac_settings
 from .recovery import _f
 
-__all__ = ["PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS", "format_agentic_table", "format_table2", "format_agentic_diagnosis", "format_variant_runs_table", "format_variant_summary_table", "critic_variant_metrics"]
+__all__ = ["PAPER_TABLE2_ONLINE", "TABLE2_ROWS", "TABLE2_TASKS", "format_agentic_table", "format_table2", "format_agentic_diagnosis", "format_variant_runs_table", "format_variant_summary_table", "format_variant_table2",
+           "critic_variant_metrics"]
 
 
 def format_variant_runs_table(variants: Sequence[Mapping], runs: Sequence[Mapping], baseline: str = "hil_serl") -> str:
@@ -284,6 +285,34 @@ def format_table2(runs: Sequence[Mapping], critic: Mapping, tasks: Sequence[str]
                   "validation Eq. 4 loss and trigger F1 at tau 0.5 (offline, the same for w/o Memory Goal and Full); "
                   "SR / IR: the online runs."]
     return "\n".join(lines)
+
+
+def format_variant_table2(variants: Sequence[Mapping], critic: Mapping, tasks: Sequence[str] = TABLE2_TASKS) -> str:
+    """Table 2 of the variant runs: per settings, the ablations beside the Full rows run at the same settings.
+
+    The variant runs (``docs/results/online_variants.json``) are grouped by their non-default settings
+    (:func:`~uniintervene_trl.tables.hil_serl.run_levers`, the method aside); every group holding a run of
+    a Table 2 ablation (``uniintervene_no_*``) gets a :func:`format_table2` of its runs, headed by the
+    settings, so an ablation is only ever compared with the Full runs of its own trigger, hold and SAC
+    settings. Groups without an ablation run get no table.
+
+    Examples:
+        >>> critic = {"RAMInsertion": {"full": {"q_loss": 0.006, "f1": 0.91}, "tvr": {"q_loss": 0.006, "f1": 0.6}}}
+        >>> runs = [{"method": m, "task": "RAMInsertion", "seed": 0, "sr": 0.5, "ir": 0.2, "steps": 10,
+        ...          "config": {"agentic": {"hold_chunks": 4}}} for m in ("uniintervene", "uniintervene_no_tvr")]
+        >>> text = format_variant_table2(runs, critic)
+        >>> text.splitlines()[0]
+        'Settings: agentic.hold_chunks 4.'
+        >>> [line.split(" | ")[3] for line in text.splitlines() if line.startswith(("| w/o TVR", "| Full"))]
+        ['50 / 85', '50 / 95']
+    """
+    ablations = {method for _, method, _, _ in TABLE2_ROWS if method != "uniintervene"}
+    groups: dict[str, list[Mapping]] = {}
+    for v in variants:
+        groups.setdefault(run_levers(v), []).append(v)
+    blocks = [f"Settings: {levers}.\n\n" + format_table2(rs, critic, tasks)
+              for levers, rs in groups.items() if any(r["method"] in ablations for r in rs)]
+    return "\n\n".join(blocks) if blocks else "No ablation run among the variant runs yet."
 
 
 def _reason_shares(r: Mapping) -> str:
