@@ -43,6 +43,8 @@ def test_bad_configs_name_the_problem():
         agentic_config_for("hil_serl")
     with pytest.raises(ValueError, match="variant"):
         AgenticConfig(variant="nope")
+    with pytest.raises(ValueError, match="execute_steps"):
+        AgenticConfig(execute_steps=9)  # past the chunk (H = 8)
     with pytest.raises(FileNotFoundError, match="train_value.py"):
         build_agentic_intervention(TASK, AgenticConfig(root="/nonexistent"))
 

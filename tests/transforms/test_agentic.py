@@ -223,6 +223,45 @@ def test_max_value_starts_no_chunk_near_the_goal():
             assert set(col(td, "intervener")[len(fired) * 8:]) == {0}  # the policy acts from there on
 
 
+def test_execute_steps_redecodes_the_running_chunk_with_the_goal_of_its_start():
+    from uniintervene_trl._keys import GOAL_INDEX_KEY
+
+    class Memory:
+        """One goal per retrieval: index 1, 2, ... (the chunk starts)."""
+
+        calls = 0
+
+        def retrieve(self, td, write=False):
+            self.calls += 1
+            return TensorDict({GOAL_INDEX_KEY: torch.full((*td.batch_size, 1), self.calls)}, td.batch_size)
+
+    class Decoder:
+        """Decode d of the goal g: action j of the chunk is 0.1 * g + 0.01 * d + 0.001 * j in every dimension."""
+
+        calls = 0
+
+        def __call__(self, td):
+            self.calls += 1
+            g = td.get(GOAL_INDEX_KEY).to(torch.float32)[..., None]  # [B, 1, 1]
+            j = torch.arange(H, dtype=torch.float32)[:, None]
+            td.set("recovery_chunk", (0.1 * g + 0.01 * self.calls + 0.001 * j).expand(*td.batch_size, H, A).clone())
+            return td
+
+    memory, decoder = Memory(), Decoder()
+    t = AgenticIntervention(obs_value, score_module(1.0), decoder, memory, execute_steps=3)
+    td = scripted_env(transform=t).rollout(16, policy)
+    got = td["action"][:, 0].tolist()
+    # chunk 1 (goal 1): decodes 1, 2, 3 at its steps 0, 3, 6, each new decode from its own step 0; chunk 2: goal 2
+    want = [0.11, 0.111, 0.112, 0.12, 0.121, 0.122, 0.13, 0.131,
+            0.24, 0.241, 0.242, 0.25, 0.251, 0.252, 0.26, 0.261]
+    assert got == pytest.approx(want, abs=1e-6)
+    assert memory.calls == 2 and decoder.calls == 6  # one goal per chunk, kept for its re-decodes
+    assert col(td, "agentic_fired") == [True] + [False] * 7 + [True] + [False] * 7  # a chunk still lasts H steps
+    for bad in (0, H + 1):
+        with pytest.raises(ValueError, match="execute_steps"):
+            agentic(execute_steps=bad)
+
+
 def test_stall_patience_fires_whatever_the_score_once_a_stall_lasts():
     flat = AgenticIntervention(lambda td: torch.zeros(*td.batch_size, 1), score_module(0.0), chunk_module(),
                                stall_patience=5, stall_window=2)

@@ -85,6 +85,8 @@ class AgenticConfig:
             may act in falls from 1 to 0 (``None``: it acts in every episode); the evaluation with
             the agent on ignores it (the deployed agent acts in every episode).
         max_value: no chunk starts where the frozen ``V_t >= max_value`` (``None``: anywhere).
+        execute_steps: re-decode the running chunk every this many of its steps from the state
+            reached (receding horizon; ``None``: each chunk runs whole, open-loop, the paper).
         suppress_after_human: do not score on the step after a human step.
         agent_to_demo: agentic steps also go to the demo buffer.
         kind: ``"uniintervene"`` or ``"fa_rl"`` (which components are loaded).
@@ -118,6 +120,7 @@ class AgenticConfig:
     hold_rise: float | None = None
     fade_steps: list[int] | None = None
     max_value: float | None = None
+    execute_steps: int | None = None
     suppress_after_human: bool = True
     agent_to_demo: bool = False
     kind: Literal["uniintervene", "fa_rl"] = "uniintervene"
@@ -136,6 +139,9 @@ class AgenticConfig:
         from ..transforms.agentic import check_fade_steps
 
         check_fade_steps(self.fade_steps)  # the transform's own check, at config time
+        if self.execute_steps is not None and not 1 <= self.execute_steps <= self.chunk_size:
+            raise ValueError(f"AgenticConfig.execute_steps must be in [1, chunk_size={self.chunk_size}] or None, "
+                             f"got {self.execute_steps}")
 
     def path(self, name: str, task: str) -> str:
         """The artifact path ``name`` (a path field) for ``task``."""
@@ -288,7 +294,8 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
         return AgenticIntervention(value, predictor, recovery, None, threshold=config.threshold,
                                    chunk_size=config.chunk_size, cooldown=config.cooldown,
                                    hold_chunks=config.hold_chunks, hold_rise=config.hold_rise, fade_steps=fade,
-                                   max_value=config.max_value, suppress_after_human=config.suppress_after_human,
+                                   max_value=config.max_value, execute_steps=config.execute_steps,
+                                   suppress_after_human=config.suppress_after_human,
                                    previous_observation_key="previous_observation")
     from ..modules.intervention import load_intervention, make_intervention_module
     from ..modules.recovery import RecoveryActor, load_recovery_policy
@@ -320,7 +327,8 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
                                     stall_threshold=config.stall_threshold, stall_window=config.stall_window,
                                     stall_min_rise=config.stall_min_rise, stall_patience=config.stall_patience,
                                     hold_chunks=config.hold_chunks, hold_rise=config.hold_rise, fade_steps=fade,
-                                    max_value=config.max_value, suppress_after_human=config.suppress_after_human,
+                                    max_value=config.max_value, execute_steps=config.execute_steps,
+                                    suppress_after_human=config.suppress_after_human,
                                     record_keys=("trigger_score", "risk"))
     if isinstance(actor, ExpertChunk):
         actor.attach(transform)

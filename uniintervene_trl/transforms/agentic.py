@@ -211,6 +211,13 @@ class AgenticIntervention(Transform):
             frozen ``V_t >= max_value`` (``None``: anywhere). Measured on the held runs' logs: chunks
             started near the goal lose progress and are followed by a takeover (TubeInsertion: 35-73 %
             of the agentic runs started at ``V >= 0.1``, by value bin, against 29 % below; docs/online.md).
+        execute_steps: re-decode the running chunk every this many of its steps from the state reached
+            (receding horizon: Diffusion Policy's action horizon; ``None`` or ``chunk_size``: each
+            chunk runs whole, open-loop, the paper). The re-decoded actions fill the chunk's remaining
+            steps, so a chunk still lasts ``chunk_size`` steps, and its retrieved goal is kept for the
+            re-decodes (one goal per chunk, as ``run_recovery_trials(execute=k)`` offline). A
+            goal-free flow head recovered 0.57 of RAMInsertion's held-out failure states re-decoded
+            every 2 steps against 0.27 open-loop (docs/recovery.md).
         suppress_after_human: do not score on the step right after a human step (the
             operator is most likely still in control; an agentic chunk would be aborted).
         write_executed_action: overwrite the root ``action`` in place with the executed one.
@@ -263,6 +270,7 @@ class AgenticIntervention(Transform):
         hold_rise: float | None = None,
         fade_steps: Sequence[float] | None = None,
         max_value: float | None = None,
+        execute_steps: int | None = None,
         suppress_after_human: bool = True,
         write_executed_action: bool = True,
         previous_observation_key: NestedKey | None = None,
@@ -306,6 +314,10 @@ class AgenticIntervention(Transform):
         self.hold_rise = None if hold_rise is None else float(hold_rise)
         self.fade_steps = fade_steps
         self.max_value = None if max_value is None else float(max_value)
+        if execute_steps is not None and not 1 <= execute_steps <= chunk_size:
+            raise ValueError(f"execute_steps must be in [1, chunk_size={chunk_size}] or None, got {execute_steps}")
+        self.execute_steps = None if execute_steps in (None, chunk_size) else int(execute_steps)
+        self._goal_td: TensorDictBase | None = None  # each env's retrieved goal, kept for the re-decodes
         self.steps_executed = 0  # env steps this transform saw executed (all its envs), the fade's clock
         self._share_credit = 0.0  # the fade's error-diffusion accumulator over starting episodes
         self.suppress_after_human = bool(suppress_after_human)
@@ -472,22 +484,47 @@ class AgenticIntervention(Transform):
         """Retrieve goals and decode chunks for the envs ``idx``; returns which of them started."""
         work = flat[idx]
         goal = torch.full((idx.numel(),), -1, dtype=torch.long, device=idx.device)
+        g = None
         if self.memory is not None:
             g = self._retrieve(work)
             work.update(g)
             if self.goal_index_key in g.keys(True, True):
                 goal = g.get(self.goal_index_key).reshape(-1).to(torch.long).to(idx.device)
-        chunk = self.recovery(work).get(RECOVERY_CHUNK_KEY)
-        H, A = self._chunk.shape[-2:]
-        if tuple(chunk.shape[-2:]) != (H, A):
-            raise ValueError(f"the recovery chunk has shape {tuple(chunk.shape[-2:])}, expected ({H}, {A})")
-        chunk = chunk.reshape(-1, H, A).to(self._chunk)
+        chunk = self._decode(work)
         ok = torch.isfinite(chunk).flatten(1).all(-1)
         start = idx[ok]
         self._chunk[start] = chunk[ok]
         self._cursor[start] = 0
         self._goal[start] = goal[ok]
+        if g is not None and self.execute_steps is not None:
+            n = self._cursor.numel()
+            if self._goal_td is None or self._goal_td.batch_size[0] != n:
+                self._goal_td = g.apply(lambda x: torch.zeros((n, *x.shape[1:]), dtype=x.dtype, device=x.device),
+                                        batch_size=[n])
+            self._goal_td[start] = g[ok]
         return ok
+
+    def _decode(self, work: TensorDictBase) -> torch.Tensor:
+        chunk = self.recovery(work).get(RECOVERY_CHUNK_KEY)
+        H, A = self._chunk.shape[-2:]
+        if tuple(chunk.shape[-2:]) != (H, A):
+            raise ValueError(f"the recovery chunk has shape {tuple(chunk.shape[-2:])}, expected ({H}, {A})")
+        return chunk.reshape(-1, H, A).to(self._chunk)
+
+    @torch.no_grad()
+    def _redecode(self, flat: TensorDictBase, idx: torch.Tensor) -> None:
+        """Decode new chunks for the running chunks ``idx`` from the state reached, into their remaining steps."""
+        work = flat[idx]
+        if self._goal_td is not None:
+            work.update(self._goal_td[idx])
+        new = self._decode(work)
+        H, A = self._chunk.shape[-2:]
+        cur = self._cursor[idx]
+        j = torch.arange(H, device=cur.device)
+        src = (j[None] - cur[:, None]).clamp_min(0)  # step j of the chunk takes step j - cursor of the new one
+        shifted = new.gather(1, src[..., None].expand(-1, -1, A))
+        keep = (j[None] < cur[:, None]) | ~torch.isfinite(new).flatten(1).all(-1)[:, None]  # a bad decode: keep the old
+        self._chunk[idx] = torch.where(keep[..., None], self._chunk[idx], shifted)
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
         if self.parent is None:  # a replay buffer / model: nothing to swap
@@ -537,6 +574,11 @@ class AgenticIntervention(Transform):
                 fire = fire | (self._stalled[idx] >= self.stall_patience)
             trigger[idx[fire]] = True
         start = trigger | hold  # a held intervention's next chunk starts unscored
+        if self.execute_steps is not None:
+            redecode = (self._cursor > 0) & (self._cursor < H) & (self._cursor % self.execute_steps == 0)
+            if bool(redecode.any()):
+                flat = tensordict.exclude("next").reshape(n) if len(shape) != 1 else tensordict.exclude("next")
+                self._redecode(flat, redecode.nonzero().squeeze(-1))
         if bool(start.any()):
             sidx = start.nonzero().squeeze(-1)
             fired[sidx] = self._start_chunks(flat, sidx)
