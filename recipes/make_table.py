@@ -243,6 +243,12 @@ def variant_label(record: dict) -> str:
         parts.append(f"{c['weighting']} (beta {c.get('awr_beta')})")
     if c.get("execute_steps") not in (None, 8):
         parts.append(f"re-decoded every {c['execute_steps']} steps")
+    if list(c.get("head_hidden") or (256, 256)) != [256, 256]:
+        parts.append(f"head MLP {'x'.join(str(w) for w in c['head_hidden'])}, {c.get('epochs')} epochs")
+    if c.get("seed", 0) != 0:
+        parts.append(f"training seed {c['seed']}")
+    if c.get("states_seed") is not None and c["states_seed"] != c.get("seed", 0):
+        parts.append(f"states of seed {c['states_seed']}")
     hil = (record.get("prior_episodes") or {}).get("hil_logs", 0)
     if hil:
         parts.append(f"memory + {hil} HIL-SERL log episodes")

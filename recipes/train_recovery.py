@@ -217,6 +217,9 @@ def main() -> None:
                         "default: the whole chunk, open-loop (the paper)")
     p.add_argument("--min-rise", type=float, default=0.2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--states-seed", type=int, default=None,
+                   help="sampling seed of the held-out failure states (default: --seed); fix it to compare "
+                        "training seeds on the same states")
     p.add_argument("--results", default=DEFAULT_RECOVERY_RESULTS, help="recovery results file ('' to skip)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--encoder", default="default", choices=["default", "mlp", "cnn", "qwen3_vl", "siglip_gemma"],
@@ -305,7 +308,8 @@ def main() -> None:
     memory = load_recovery_memory(os.path.join(args.memory, "memory"), net.encoder, task=args.task)
     env = ur7e_envs.make(args.task, obs_mode="state")
     test_eps = score_episodes(net, ds, "test")
-    states = failure_states(env, ds, test_eps, max_states=args.states, horizon=args.chunks * 8, seed=args.seed)
+    states = failure_states(env, ds, test_eps, max_states=args.states, horizon=args.chunks * 8,
+                            seed=args.seed if args.states_seed is None else args.states_seed)
     actors = {name: RecoveryActor(pol.eval(), tok, constrained=not args.unconstrained) for name, pol in policies.items()}
 
     decoded = {"chunks": 0, "valid": 0}  # the chunks the trials ran, and how many decoded well-formed
@@ -376,7 +380,7 @@ def main() -> None:
             "goal_source": args.goal_source, "recovery_config": {k: getattr(args, k) for k in (
                 "epochs", "lr", "max_len", "vocab_size", "dropout", "goal_source", "chunks", "min_rise", "head",
                 "head_hidden", "flow_steps", "unconstrained", "states", "seed", "segments", "weighting",
-                "awr_beta", "window_stride", "goal_frame", "execute_steps")},
+                "awr_beta", "window_stride", "goal_frame", "execute_steps", "states_seed")},
             "memory": os.path.normpath(args.memory), "prior_episodes": prior_episode_counts(ds.metas),
             "commit": git_commit(),
         }, head=args.head)

@@ -106,3 +106,10 @@ def test_recovery_variant_label_names_a_memory_with_hil_logs():
     assert recipe.variant_label({**cfg, "prior_episodes": {"scripted": 400, "hil_logs": 0}}) == recipe.variant_label(cfg)
     assert recipe.variant_label({**cfg, "prior_episodes": {"scripted": 400, "hil_logs": 12}}).endswith(
         "memory + 12 HIL-SERL log episodes")
+    # a training seed, the states of another seed and a wider head are named (the defaults are not)
+    seeded = {"recovery_config": {**cfg["recovery_config"], "seed": 1, "states_seed": 0, "execute_steps": 2,
+                                  "head_hidden": [256, 256], "epochs": 30}}
+    assert recipe.variant_label(seeded).endswith("re-decoded every 2 steps, training seed 1, states of seed 0")
+    wide = {"recovery_config": {**cfg["recovery_config"], "seed": 0, "states_seed": 0, "head_hidden": [512, 512, 512],
+                                "epochs": 60}}
+    assert recipe.variant_label(wide).endswith("goal retrieved, head MLP 512x512x512, 60 epochs")
