@@ -136,12 +136,10 @@ class AgenticConfig:
             raise ValueError(f"AgenticConfig.recovery_source must be 'policy' or 'expert', got {self.recovery_source!r}")
         if self.kind not in ("uniintervene", "fa_rl"):
             raise ValueError(f"AgenticConfig.kind must be 'uniintervene' or 'fa_rl', got {self.kind!r}")
-        from ..transforms.agentic import check_fade_steps
+        from ..transforms.agentic import check_execute_steps, check_fade_steps
 
-        check_fade_steps(self.fade_steps)  # the transform's own check, at config time
-        if self.execute_steps is not None and not 1 <= self.execute_steps <= self.chunk_size:
-            raise ValueError(f"AgenticConfig.execute_steps must be in [1, chunk_size={self.chunk_size}] or None, "
-                             f"got {self.execute_steps}")
+        check_fade_steps(self.fade_steps)  # the transform's own checks, at config time
+        check_execute_steps(self.execute_steps, self.chunk_size)
 
     def path(self, name: str, task: str) -> str:
         """The artifact path ``name`` (a path field) for ``task``."""

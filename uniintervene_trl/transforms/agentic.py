@@ -75,6 +75,7 @@ __all__ = [
     "INTERVENTION_SCORE_KEY",
     "VALUE_KEY",
     "AgenticIntervention",
+    "check_execute_steps",
     "check_fade_steps",
     "proxy_value_fn",
 ]
@@ -137,6 +138,19 @@ def check_fade_steps(fade_steps: Sequence[float] | None) -> tuple[float, float] 
     if len(steps) != 2 or not 0 <= steps[0] < steps[1]:
         raise ValueError(f"fade_steps must be (start, end) with 0 <= start < end, got {tuple(fade_steps)}")
     return steps
+
+
+def check_execute_steps(execute_steps: int | None, chunk_size: int) -> int | None:
+    """``execute_steps`` as an int, ``None`` for a whole chunk (``None`` or ``chunk_size``); raises ``ValueError``
+    unless ``1 <= execute_steps <= chunk_size``.
+
+    Examples:
+        >>> check_execute_steps(2, 8), check_execute_steps(8, 8)
+        (2, None)
+    """
+    if execute_steps is not None and not 1 <= execute_steps <= chunk_size:
+        raise ValueError(f"execute_steps must be in [1, chunk_size={chunk_size}] or None, got {execute_steps}")
+    return None if execute_steps in (None, chunk_size) else int(execute_steps)
 
 
 def _as_value_fn(value: Any) -> Callable[[TensorDictBase], torch.Tensor]:
@@ -314,9 +328,7 @@ class AgenticIntervention(Transform):
         self.hold_rise = None if hold_rise is None else float(hold_rise)
         self.fade_steps = fade_steps
         self.max_value = None if max_value is None else float(max_value)
-        if execute_steps is not None and not 1 <= execute_steps <= chunk_size:
-            raise ValueError(f"execute_steps must be in [1, chunk_size={chunk_size}] or None, got {execute_steps}")
-        self.execute_steps = None if execute_steps in (None, chunk_size) else int(execute_steps)
+        self.execute_steps = check_execute_steps(execute_steps, chunk_size)
         self._goal_td: TensorDictBase | None = None  # each env's retrieved goal, kept for the re-decodes
         self.steps_executed = 0  # env steps this transform saw executed (all its envs), the fade's clock
         self._share_credit = 0.0  # the fade's error-diffusion accumulator over starting episodes
@@ -553,7 +565,10 @@ class AgenticIntervention(Transform):
             can_fire = can_fire & ~self._last_human
         idle = self._cursor >= H
         trigger = torch.zeros(n, dtype=torch.bool, device=dev)  # the score fired: a new intervention
-        if bool(can_fire.any() | hold.any()):
+        redecode = torch.zeros(n, dtype=torch.bool, device=dev)  # a running chunk re-decoded on this step
+        if self.execute_steps is not None:
+            redecode = (self._cursor > 0) & (self._cursor < H) & (self._cursor % self.execute_steps == 0)
+        if bool(can_fire.any() | hold.any() | redecode.any()):
             flat = tensordict.exclude("next").reshape(n) if len(shape) != 1 else tensordict.exclude("next")
         if bool(can_fire.any()):
             idx = can_fire.nonzero().squeeze(-1)
@@ -574,11 +589,8 @@ class AgenticIntervention(Transform):
                 fire = fire | (self._stalled[idx] >= self.stall_patience)
             trigger[idx[fire]] = True
         start = trigger | hold  # a held intervention's next chunk starts unscored
-        if self.execute_steps is not None:
-            redecode = (self._cursor > 0) & (self._cursor < H) & (self._cursor % self.execute_steps == 0)
-            if bool(redecode.any()):
-                flat = tensordict.exclude("next").reshape(n) if len(shape) != 1 else tensordict.exclude("next")
-                self._redecode(flat, redecode.nonzero().squeeze(-1))
+        if bool(redecode.any()):
+            self._redecode(flat, redecode.nonzero().squeeze(-1))
         if bool(start.any()):
             sidx = start.nonzero().squeeze(-1)
             fired[sidx] = self._start_chunks(flat, sidx)
