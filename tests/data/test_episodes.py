@@ -77,3 +77,21 @@ def test_upgrade_refuses_states_already_in_the_current_layout(tmp_path):
     EpisodeLog(src).append(ep, {"episode": 0})
     with pytest.raises(ValueError, match="current layout"):
         upgrade_episode_log(src, str(tmp_path / "out"))
+
+
+def test_load_episodes_reads_into_memory_and_keeps_no_file_mapped(tmp_path):
+    from tensordict import MemoryMappedTensor
+
+    run = str(tmp_path / "run")
+    log = EpisodeLog(run)
+    originals = [_old_episode(4 + i, i) for i in range(3)]
+    for i, ep in enumerate(originals):
+        log.append(ep, {"episode": i, "task": "Reach", "success": False})
+    eps = load_episodes(run)
+    for ep, orig in zip(eps, originals):
+        assert torch.equal(ep["observation"], orig["observation"])
+        assert not any(isinstance(v, MemoryMappedTensor) for v in ep.values(True, True))
+    maps = "/proc/self/maps"
+    if os.path.isfile(maps):  # Linux: none of the log's files is still mapped
+        with open(maps) as f:
+            assert run not in f.read()

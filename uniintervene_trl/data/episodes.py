@@ -223,7 +223,12 @@ def _check_memmap_sizes(folder: str, path: str) -> None:
 
 
 def load_episodes(run_dir: str, *, with_meta: bool = False):
-    """Load a run's episode log as a list of TensorDicts (``[T]`` each).
+    """Load a run's episode log as a list of TensorDicts (``[T]`` each), read into memory.
+
+    Each episode is read from its memory-mapped files and copied, so no file stays mapped: a
+    memory built from thousands of episodes (about 15 files each) would otherwise exceed the
+    kernel's map limit (``vm.max_map_count``, 65,530 by default) and fail with ``Cannot allocate
+    memory``.
 
     Args:
         run_dir: the run folder.
@@ -233,7 +238,7 @@ def load_episodes(run_dir: str, *, with_meta: bool = False):
     for path in _iter_episode_dirs(run_dir):
         _check_memmap_sizes(path, path)
         try:
-            eps.append(TensorDict.load_memmap(path))
+            eps.append(TensorDict.load_memmap(path).to_tensordict())
             with open(os.path.join(path, "episode.json")) as f:
                 metas.append(json.load(f))
         except Exception as e:  # noqa: BLE001 - any failure to read one episode means a corrupt episode
