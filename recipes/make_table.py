@@ -249,9 +249,11 @@ def variant_label(record: dict) -> str:
         parts.append(f"training seed {c['seed']}")
     if c.get("states_seed") is not None and c["states_seed"] != c.get("seed", 0):
         parts.append(f"states of seed {c['states_seed']}")
-    hil = (record.get("prior_episodes") or {}).get("hil_logs", 0)
-    if hil:
-        parts.append(f"memory + {hil} HIL-SERL log episodes")
+    if c.get("states_memory"):
+        parts.append(f"held-out states of {c['states_memory']}")
+    prior = record.get("prior_episodes") or {}
+    if prior.get("hil_logs", 0):
+        parts.append(f"memory: {prior.get('scripted', 0)} scripted + {prior['hil_logs']} HIL-SERL log episodes")
     return ", ".join(parts)
 
 

@@ -177,6 +177,22 @@ def _value_gain_weights(net, seg: TensorDict, beta: float, max_weight: float = 2
     return (w / w.mean()).reshape(-1, 1).float()
 
 
+def _states_audit(memory: str, task: str, value: str) -> dict:
+    """The audit of the memory whose test episodes give the held-out states; exits naming a mismatch."""
+    path = os.path.join(memory, "audit.json")
+    try:
+        with open(path) as f:
+            audit = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise SystemExit(f"--states-memory {memory}: cannot read {path}: {e}") from e
+    if audit.get("task") != task:
+        raise SystemExit(f"--states-memory {memory} holds the memory of {audit.get('task')}, not {task}")
+    if os.path.normpath(audit.get("value", "")) != os.path.normpath(value):
+        raise SystemExit(f"--states-memory {memory} scores its episodes with {audit.get('value')}, not {value}: "
+                         "its failure states would not be the ones this value picks")
+    return audit
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True)
@@ -217,6 +233,9 @@ def main() -> None:
                         "default: the whole chunk, open-loop (the paper)")
     p.add_argument("--min-rise", type=float, default=0.2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--states-memory", default=None,
+                   help="draw the held-out failure states from this memory's test episodes instead of --memory's "
+                        "(the same value artifact): compare heads trained on different memories on the same states")
     p.add_argument("--states-seed", type=int, default=None,
                    help="sampling seed of the held-out failure states (default: --seed); fix it to compare "
                         "training seeds on the same states")
@@ -244,6 +263,7 @@ def main() -> None:
         audit = json.load(f)
     if audit["task"] != args.task:
         raise SystemExit(f"{args.memory} holds the memory of {audit['task']}, not {args.task}")
+    states_audit = None if args.states_memory is None else _states_audit(args.states_memory, args.task, audit["value"])
     os.makedirs(args.out, exist_ok=True)
     ds = RolloutDataset(audit["rollouts"])
     net, _ = load_proxy_value(audit["value"])
@@ -307,8 +327,9 @@ def main() -> None:
     # 3. recovery rate from held-out failure states
     memory = load_recovery_memory(os.path.join(args.memory, "memory"), net.encoder, task=args.task)
     env = ur7e_envs.make(args.task, obs_mode="state")
-    test_eps = score_episodes(net, ds, "test")
-    states = failure_states(env, ds, test_eps, max_states=args.states, horizon=args.chunks * 8,
+    states_ds = ds if states_audit is None else RolloutDataset(states_audit["rollouts"])
+    test_eps = score_episodes(net, states_ds, "test")
+    states = failure_states(env, states_ds, test_eps, max_states=args.states, horizon=args.chunks * 8,
                             seed=args.seed if args.states_seed is None else args.states_seed)
     actors = {name: RecoveryActor(pol.eval(), tok, constrained=not args.unconstrained) for name, pol in policies.items()}
 
@@ -380,7 +401,8 @@ def main() -> None:
             "goal_source": args.goal_source, "recovery_config": {k: getattr(args, k) for k in (
                 "epochs", "lr", "max_len", "vocab_size", "dropout", "goal_source", "chunks", "min_rise", "head",
                 "head_hidden", "flow_steps", "unconstrained", "states", "seed", "segments", "weighting",
-                "awr_beta", "window_stride", "goal_frame", "execute_steps", "states_seed")},
+                "awr_beta", "window_stride", "goal_frame", "execute_steps", "states_seed")}
+            | ({"states_memory": os.path.normpath(args.states_memory)} if args.states_memory else {}),
             "memory": os.path.normpath(args.memory), "prior_episodes": prior_episode_counts(ds.metas),
             "commit": git_commit(),
         }, head=args.head)

@@ -40,6 +40,15 @@ def test_memory_and_recovery_chain(tmp_path):
     bad = _run("train_recovery.py", "--task", "PickEggplant", "--memory", "memory/Reach", "--out", "rec/x",
                cwd=cwd, check=False)
     assert bad.returncode != 0 and "holds the memory of Reach" in bad.stderr
+    # held-out states from a memory scored by another value: refused before any training
+    other = os.path.join(cwd, "memory", "Other")
+    os.makedirs(other)
+    with open(os.path.join(other, "audit.json"), "w") as f:
+        json.dump({**audit, "value": "value/Other/value"}, f)
+    bad = _run("train_recovery.py", "--task", "Reach", "--memory", "memory/Reach", "--out", "rec/y",
+               "--states-memory", "memory/Other", cwd=cwd, check=False)
+    assert bad.returncode != 0 and "scores its episodes with value/Other/value" in bad.stderr
+    assert not os.path.exists(os.path.join(cwd, "rec", "y"))
     out = _run("train_recovery.py", "--task", "Reach", "--memory", "memory/Reach", "--out", "recovery/Reach",
                "--epochs", "2", "--states", "4", "--results", results, cwd=cwd).stdout
     assert "recovery" in out
@@ -57,7 +66,7 @@ def test_memory_and_recovery_chain(tmp_path):
     # a continuous head on the same memory: its own record beside FAST's, sharing the memory fields
     out = _run("train_recovery.py", "--task", "Reach", "--memory", "memory/Reach", "--out", "recovery_l1/Reach",
                "--head", "l1", "--epochs", "2", "--states", "4", "--segments", "expert_windows",
-               "--weighting", "value_gain", "--results", results, cwd=cwd).stdout
+               "--weighting", "value_gain", "--states-memory", "memory/Reach", "--results", results, cwd=cwd).stdout
     assert "[l1]" in out
     assert not os.path.isdir(os.path.join(cwd, "recovery_l1", "Reach", "tokenizer"))
     fast, l1 = load_recovery_results(results)
@@ -65,6 +74,7 @@ def test_memory_and_recovery_chain(tmp_path):
     assert l1["valid_rate"] == 1.0 and "token_accuracy" not in l1 and 0.0 <= l1["recovery_rate"] <= 1.0
     assert l1["recovery_config"]["segments"] == "expert_windows" and l1["segments_train"] > 0
     assert l1["prior_episodes"] == {"scripted": 16, "hil_logs": 0}
+    assert l1["recovery_config"]["states_memory"] == "memory/Reach"  # named in the record (make_table's label)
 
 
 def test_expert_windows_keep_only_the_humans_steps_of_a_hil_log():
@@ -95,7 +105,7 @@ def test_expert_windows_keep_only_the_humans_steps_of_a_hil_log():
 
 
 def test_recovery_variant_label_names_a_memory_with_hil_logs():
-    """make_table's variant label says when the memory held HIL-SERL log episodes beside the scripted rollouts."""
+    """make_table's variant label says when the memory held HIL-SERL log episodes, and how many scripted rollouts beside them."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("make_table", os.path.join(ROOT, "recipes", "make_table.py"))
@@ -105,7 +115,7 @@ def test_recovery_variant_label_names_a_memory_with_hil_logs():
     assert recipe.variant_label(cfg) == "segments expert_windows (stride 1), goal retrieved"
     assert recipe.variant_label({**cfg, "prior_episodes": {"scripted": 400, "hil_logs": 0}}) == recipe.variant_label(cfg)
     assert recipe.variant_label({**cfg, "prior_episodes": {"scripted": 400, "hil_logs": 12}}).endswith(
-        "memory + 12 HIL-SERL log episodes")
+        "memory: 400 scripted + 12 HIL-SERL log episodes")
     # a training seed, the states of another seed and a wider head are named (the defaults are not)
     seeded = {"recovery_config": {**cfg["recovery_config"], "seed": 1, "states_seed": 0, "execute_steps": 2,
                                   "head_hidden": [256, 256], "epochs": 30}}
@@ -113,3 +123,5 @@ def test_recovery_variant_label_names_a_memory_with_hil_logs():
     wide = {"recovery_config": {**cfg["recovery_config"], "seed": 0, "states_seed": 0, "head_hidden": [512, 512, 512],
                                 "epochs": 60}}
     assert recipe.variant_label(wide).endswith("goal retrieved, head MLP 512x512x512, 60 epochs")
+    elsewhere = {"recovery_config": {**cfg["recovery_config"], "states_memory": "runs/memory_hil/RAMInsertion"}}
+    assert recipe.variant_label(elsewhere).endswith("held-out states of runs/memory_hil/RAMInsertion")
