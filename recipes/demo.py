@@ -160,7 +160,7 @@ def replay_episode(run_dir: str, root: str, image_size: int = 128, tries: int = 
 
     actor, cfg = load_actor(run_dir)
     acfg = agentic_config_for(cfg.method, {**(cfg.agentic or {}), "root": root})
-    agentic = build_agentic_intervention(cfg.task, acfg, cfg.obs_mode)
+    agentic = build_agentic_intervention(cfg.task, acfg, cfg.obs_mode, seed=cfg.seed)
     with open(os.path.join(run_dir, "results.json")) as f:
         next_episode = json.load(f)["episodes"]
 
@@ -193,7 +193,7 @@ def replay_episode(run_dir: str, root: str, image_size: int = 128, tries: int = 
         limits = WorkspaceLimits.of_env(env)
     finally:
         env.close()
-    return td, cameras, acfg.threshold, agentic.memory, limits, acfg.path("memory", cfg.task), why
+    return td, cameras, acfg.threshold, agentic.memory, limits, acfg.path("memory", cfg.task, cfg.seed), why
 
 
 def pipeline(args: argparse.Namespace) -> None:

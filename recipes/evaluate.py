@@ -94,12 +94,12 @@ def _evaluate_agentic(p, args, actor, cfg, views) -> None:
         p.error(f"--agentic-config: {e}")
     for tau in args.thresholds or [base.threshold]:
         agentic = agentic_config_for(args.agentic, {**overrides, "threshold": tau})
-        transform = build_agentic_intervention(cfg.task, agentic, cfg.obs_mode)
+        transform = build_agentic_intervention(cfg.task, agentic, cfg.obs_mode, seed=cfg.seed)
         if views is not None:
             from uniintervene_trl.viz import goal_images_of
 
             if views.memory is not transform.memory:
-                views.goal_images = goal_images_of(agentic.path("memory", cfg.task), transform.memory,
+                views.goal_images = goal_images_of(agentic.path("memory", cfg.task, cfg.seed), transform.memory,
                                                    env_kwargs=cfg.env_kwargs)
             views.memory, views.threshold = transform.memory, tau
         res = evaluate_policy(actor, cfg.task, cfg.obs_mode, args.episodes, image_size=cfg.image_size,

@@ -170,7 +170,7 @@ def config_overrides(p: argparse.ArgumentParser, args: argparse.Namespace) -> tu
 
 
 def _training_views(args: argparse.Namespace, env_kwargs: dict, hil_kw: dict):
-    """One recording for every run of this command (limits of the first task; goals of its memory)."""
+    """One recording for every run of this command (limits of the first task; goals of its memory, first seed)."""
     from uniintervene_trl.viz import EpisodeViews, goal_images_of
 
     memory = threshold = goal_images = None
@@ -178,9 +178,9 @@ def _training_views(args: argparse.Namespace, env_kwargs: dict, hil_kw: dict):
         from uniintervene_trl.trainers.methods import build_agentic_intervention
 
         acfg = agentic_config_for(args.method, hil_kw.get("agentic"))
-        agentic = build_agentic_intervention(args.task[0], acfg, hil_kw.get("obs_mode", "state"))
+        agentic = build_agentic_intervention(args.task[0], acfg, hil_kw.get("obs_mode", "state"), seed=args.seeds[0])
         memory, threshold = agentic.memory, acfg.threshold
-        goal_images = goal_images_of(acfg.path("memory", args.task[0]), memory, env_kwargs=env_kwargs)
+        goal_images = goal_images_of(acfg.path("memory", args.task[0], args.seeds[0]), memory, env_kwargs=env_kwargs)
     return EpisodeViews.for_task(args.rerun, args.task[0], env_kwargs=env_kwargs, application_id="uniintervene_train",
                                  memory=memory, goal_images=goal_images, threshold=threshold)
 

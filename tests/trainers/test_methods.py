@@ -56,12 +56,13 @@ def test_fade_steps_are_scaled_to_one_worker_and_left_out_of_the_evaluation(monk
 
     built = []
     monkeypatch.setattr(methods, "build_agentic_intervention",
-                        lambda task, cfg, obs_mode, fade=None: built.append(fade) or SimpleNamespace())
+                        lambda task, cfg, obs_mode, fade=None, seed=None: built.append((fade, seed)) or SimpleNamespace())
     trainer = SimpleNamespace(config=SimpleNamespace(agentic={"fade_steps": [1000, 3000]}, num_workers=2, task=TASK,
-                                                     obs_mode="state"), env_steps=500)
+                                                     obs_mode="state", seed=7), env_steps=500)
     (train,) = METHODS["uniintervene"].transforms(trainer)
     METHODS["uniintervene"].transforms(trainer, training=False)
-    assert built == [(500.0, 1500.0), None]  # each of 2 workers sees half the env steps; eval: the agent on always
+    # each of 2 workers sees half the env steps; eval: the agent on always; both get the run's seed ({seed} paths)
+    assert built == [((500.0, 1500.0), 7), (None, 7)]
     assert train.steps_executed == 250  # a resumed run's fade goes on from its env steps
     with pytest.raises(ValueError, match="fade_steps"):
         AgenticConfig(fade_steps=[3000, 1000])
@@ -117,6 +118,18 @@ def artifacts(tmp_path_factory):
                                    context_hidden=(16,))
         save_recovery_policy(RecoveryPolicy(cfg), rec / f"policy_{name}")
     return str(root)
+
+
+def test_a_seed_path_loads_the_runs_own_artifact(artifacts):
+    import shutil
+
+    shutil.copytree(os.path.join(artifacts, "recovery_retrieved", TASK), os.path.join(artifacts, "heads", TASK, "seed_3"))
+    cfg = agentic_config_for("uniintervene", {"root": artifacts, "recovery": "{root}/heads/{task}/seed_{seed}"})
+    assert build_agentic_intervention(TASK, cfg, seed=3).recovery is not None
+    with pytest.raises(FileNotFoundError, match="seed_4"):  # another seed: its own head, which is not there
+        build_agentic_intervention(TASK, cfg, seed=4)
+    with pytest.raises(ValueError, match="names {seed}"):
+        build_agentic_intervention(TASK, cfg)
 
 
 @pytest.mark.parametrize("method", ["uniintervene", "uniintervene_no_tvr", "uniintervene_no_memory_goal"])

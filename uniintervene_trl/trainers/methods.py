@@ -64,6 +64,8 @@ class AgenticConfig:
             ``"value"`` = w/o Value, ``"tvr"`` = w/o TVR).
         memory: the recovery memory folder.
         recovery: the recovery-policy folder (``tokenizer``, ``policy_goal``, ``policy_no_goal``).
+            The path fields take ``{root}``, ``{task}`` and ``{seed}`` (the run's seed: an artifact
+            per seed, e.g. one recovery head per training seed; :meth:`path`).
         goal: condition ``pi_rec`` on the memory goal (``False``: w/o Memory Goal, no retrieval).
         score: the online ``s_int``: ``"trigger"`` (the trigger head, measured better offline:
             F1 0.91-0.94 vs 0.61-0.74) or ``"risk"`` (``sigmoid(R_hat)``, paper Eq. 6); both are
@@ -141,9 +143,20 @@ class AgenticConfig:
         check_fade_steps(self.fade_steps)  # the transform's own checks, at config time
         check_execute_steps(self.execute_steps, self.chunk_size)
 
-    def path(self, name: str, task: str) -> str:
-        """The artifact path ``name`` (a path field) for ``task``."""
-        return getattr(self, name).format(root=self.root, task=task)
+    def path(self, name: str, task: str, seed: int | None = None) -> str:
+        """The artifact path ``name`` (a path field) for ``task``, and the run's ``seed`` where it names ``{seed}``.
+
+        A path with ``{seed}`` (e.g. ``"runs/recovery/{task}/seed_{seed}"``) gives each seed of a run its
+        own artifact, as a recovery head per training seed.
+
+        Examples:
+            >>> AgenticConfig(recovery="heads/{task}/seed_{seed}").path("recovery", "Reach", seed=2)
+            'heads/Reach/seed_2'
+        """
+        template = getattr(self, name)
+        if "{seed}" in template and seed is None:
+            raise ValueError(f"AgenticConfig.{name} {template!r} names {{seed}}: give the run's seed")
+        return template.format(root=self.root, task=task, seed=seed)
 
 
 #: per method, its overrides of :class:`AgenticConfig` (Table 1 / Table 2)
@@ -261,7 +274,7 @@ def _require(path: str, what: str, stage: str) -> str:
 
 
 def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str = "state", *,
-                               fade: tuple[float, float] | None = None):
+                               fade: tuple[float, float] | None = None, seed: int | None = None):
     """Load the frozen components of ``config`` for ``task`` into an ``AgenticIntervention``.
 
     Args:
@@ -270,6 +283,7 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
         obs_mode: the env's observation mode.
         fade: the transform's ``fade_steps`` in its own executed steps (the trainer scales
             ``config.fade_steps`` to one collector worker; ``None``: no fade).
+        seed: the run's seed, for paths that name ``{seed}`` (:meth:`AgenticConfig.path`).
 
     Raises:
         FileNotFoundError: an artifact is missing (the message names the path and the recipe).
@@ -283,11 +297,11 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
     from ..modules.value import load_proxy_value
     from ..transforms import AgenticIntervention
 
-    value, _ = load_proxy_value(_require(config.path("value", task), "proxy value", "recipes/train_value.py"))
+    value, _ = load_proxy_value(_require(config.path("value", task, seed), "proxy value", "recipes/train_value.py"))
     if config.kind == "fa_rl":
         from ..modules.fa_rl import load_fa_rl  # the FA-RL baseline's predictor and regressor
 
-        predictor, recovery = load_fa_rl(_require(config.path("fa_rl", task), "FA-RL artifact",
+        predictor, recovery = load_fa_rl(_require(config.path("fa_rl", task, seed), "FA-RL artifact",
                                                   "recipes/train_fa_rl.py"))
         return AgenticIntervention(value, predictor, recovery, None, threshold=config.threshold,
                                    chunk_size=config.chunk_size, cooldown=config.cooldown,
@@ -300,14 +314,14 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
     from ..recovery import load_recovery_memory
     from ..tokenizers import FASTTokenizer
 
-    net, _ = load_intervention(_require(os.path.join(config.path("intervention", task), config.variant),
+    net, _ = load_intervention(_require(os.path.join(config.path("intervention", task, seed), config.variant),
                                         f"intervention module ({config.variant})", "recipes/train_intervention.py"))
     net.config = dataclasses.replace(net.config, score=config.score)
     intervention = make_intervention_module(net)
     if config.recovery_source == "expert":
         actor = ExpertChunk(config.chunk_size)
     else:
-        rec_dir = _require(config.path("recovery", task), "recovery policy", "recipes/train_recovery.py")
+        rec_dir = _require(config.path("recovery", task, seed), "recovery policy", "recipes/train_recovery.py")
         policy, _ = load_recovery_policy(os.path.join(rec_dir, "policy_goal" if config.goal else "policy_no_goal"))
         # the FAST head decodes with its tokenizer (under its coefficient budget); l1 / flow heads need none
         tokenizer = None if policy.config.continuous else FASTTokenizer.load(os.path.join(rec_dir, "tokenizer"))
@@ -317,7 +331,7 @@ def build_agentic_intervention(task: str, config: AgenticConfig, obs_mode: str =
                 task, policy.config.instruction_dim)})
     memory = None
     if config.goal:
-        memory = load_recovery_memory(_require(config.path("memory", task), "recovery memory",
+        memory = load_recovery_memory(_require(config.path("memory", task, seed), "recovery memory",
                                                "recipes/build_memory.py"), value.encoder, task=task, obs_mode=obs_mode)
     transform = AgenticIntervention(value, intervention, actor, memory, threshold=config.threshold,
                                     chunk_size=config.chunk_size, cooldown=config.cooldown,
@@ -341,7 +355,8 @@ def _agentic_transforms(method: str):
         fade = None
         if training and cfg.fade_steps is not None:  # each worker's transform sees 1 / workers of the env steps
             fade = (cfg.fade_steps[0] / workers, cfg.fade_steps[1] / workers)
-        transform = build_agentic_intervention(trainer.config.task, cfg, trainer.config.obs_mode, fade=fade)
+        transform = build_agentic_intervention(trainer.config.task, cfg, trainer.config.obs_mode, fade=fade,
+                                               seed=trainer.config.seed)
         if fade is not None:  # a resumed run's fade goes on from its env steps
             transform.steps_executed = trainer.env_steps // workers
         return [transform]
