@@ -177,18 +177,19 @@ def _value_gain_weights(net, seg: TensorDict, beta: float, max_weight: float = 2
     return (w / w.mean()).reshape(-1, 1).float()
 
 
-def _states_audit(memory: str, task: str, value: str) -> dict:
-    """The audit of the memory whose test episodes give the held-out states; exits naming a mismatch."""
+def _memory_audit(memory: str, task: str, value: str | None = None, flag: str = "--memory") -> dict:
+    """The ``audit.json`` of a ``build_memory.py`` folder for ``task`` (and, given, scored by ``value``);
+    exits naming the problem."""
     path = os.path.join(memory, "audit.json")
     try:
         with open(path) as f:
             audit = json.load(f)
     except (OSError, json.JSONDecodeError) as e:
-        raise SystemExit(f"--states-memory {memory}: cannot read {path}: {e}") from e
+        raise SystemExit(f"{flag} {memory}: cannot read {path}: {e}") from e
     if audit.get("task") != task:
-        raise SystemExit(f"--states-memory {memory} holds the memory of {audit.get('task')}, not {task}")
-    if os.path.normpath(audit.get("value", "")) != os.path.normpath(value):
-        raise SystemExit(f"--states-memory {memory} scores its episodes with {audit.get('value')}, not {value}: "
+        raise SystemExit(f"{memory} holds the memory of {audit.get('task')}, not {task}")
+    if value is not None and os.path.normpath(audit.get("value", "")) != os.path.normpath(value):
+        raise SystemExit(f"{flag} {memory} scores its episodes with {audit.get('value')}, not {value}: "
                          "its failure states would not be the ones this value picks")
     return audit
 
@@ -259,11 +260,9 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     t0 = time.perf_counter()
-    with open(os.path.join(args.memory, "audit.json")) as f:
-        audit = json.load(f)
-    if audit["task"] != args.task:
-        raise SystemExit(f"{args.memory} holds the memory of {audit['task']}, not {args.task}")
-    states_audit = None if args.states_memory is None else _states_audit(args.states_memory, args.task, audit["value"])
+    audit = _memory_audit(args.memory, args.task)
+    states_audit = (None if args.states_memory is None
+                    else _memory_audit(args.states_memory, args.task, audit["value"], flag="--states-memory"))
     os.makedirs(args.out, exist_ok=True)
     ds = RolloutDataset(audit["rollouts"])
     net, _ = load_proxy_value(audit["value"])
